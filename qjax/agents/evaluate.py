@@ -100,8 +100,10 @@ def make_policy(checkpoint, *, shots=None, noise=None, mitigate: bool = False,
     actor, _ = checkpoint.config.make_models()
     params = jax.tree.map(jnp.asarray, checkpoint.actor_params)
 
+    # params are an argument, not a closed-over constant: XLA would constant-fold
+    # expressions of them (ulp-different from the training program's run-time values)
     @jax.jit
-    def policy(key, obs):
+    def _policy(params, key, obs):
         k_pqc, k_act = jax.random.split(key)
         logits = actor_logits(k_pqc, actor, params, jnp.asarray(obs), shots=shots,
                               noise=noise, mitigate=mitigate,
@@ -111,6 +113,9 @@ def make_policy(checkpoint, *, shots=None, noise=None, mitigate: bool = False,
         else:
             action = jax.random.categorical(k_act, logits)
         return action.astype(jnp.int32), logits
+
+    def policy(key, obs):
+        return _policy(params, key, obs)
 
     return policy
 

@@ -9,19 +9,22 @@ progress, writes checkpoints and stops early once every agent is solved.
 Per episode (paper, Algorithm 1):
 
 1. COLLECT: reset, then act with ``a_t ~ softmax(actor(s_t))`` until termination or
-   ``max_steps``; store ``(s_t, a_t, r_t, d_t, valid_t)``. Only the actor runs here.
-2. RETURNS: one batched forward of the critic over the stored states gives ``v_t`` and
-   ``V(s_T)``; ``R_k = r_k + γ R_{k+1} (1 - d_k)`` backwards from ``R_T = V(s_T)`` (which
+   ``max_steps``; store ``(s_t, a_t, r_t, d_t, valid_t)`` and, with finite shots, the
+   measured PQC estimate ``z_t`` the action was drawn from. Only the actor runs here.
+2. RETURNS: ``R_k = r_k + γ R_{k+1} (1 - d_k)`` backwards from ``R_T = V(s_T)`` (which
    counts on truncation and vanishes on termination); optionally standardised.
-3. UPDATE: ``A = R - v`` (constant), ``L_actor = -mean(A log π)``, ``L_critic =
-   mean(H_δ(R - v))`` over valid steps; one Adam step each, separate optimizers.
+3. UPDATE: one batched forward of the critic over the stored states gives ``v_t`` (its
+   loss ``L_critic = mean(H_δ(R - v))`` and the baseline); ``A = R - v`` (constant),
+   ``L_actor = -mean(A log π)`` over valid steps; one Adam step each, separate optimizers.
 
 Randomness: ``jax.random.key(seed)`` splits into (actor init, critic init, episodes); episode
 ``e`` uses ``fold_in(episodes_key, e)`` split into (reset, action sampling, actor PQC shots,
-critic PQC shots), and step ``t`` folds ``t`` into each. The update recomputes the actor's
-forward pass with the *same* per-step PQC keys as the rollout, so with finite shots the
-log-probabilities are those of the actions actually taken, bit for bit; the
-parameter-shift backward pass then draws its own fresh shots (``shot_expval``).
+critic PQC shots, actor parameter-shift shots); step ``t`` folds ``t`` into the first
+three, and update block ``b`` (50 steps) folds ``b`` into the last two. With finite shots
+the update takes log π from the rollout's stored estimates ``z_t`` (those of the actions
+actually taken, bit for bit: the forward circuit runs once, as on hardware), and the
+gradient's parameter-shift circuits draw their own fresh shots
+(:func:`qjax.quantum.observed_shot_expval`; the critic's through ``shot_expval``).
 
 Solved: at the first episode ``e`` (1-based) whose last ``solve_window`` episodes all reached
 the maximum return ``10 f``. From that episode on (its own update included) the agent's
@@ -116,6 +119,7 @@ class Transition(NamedTuple):
     reward: jax.Array      # (T,) r_t (0 on padded steps)
     terminated: jax.Array  # (T,) bool d_t
     valid: jax.Array       # (T,) bool
+    pqc_out: jax.Array     # (T,) the actor's measured PQC estimate (finite shots; else 0)
 
 
 class EpisodeMetrics(NamedTuple):
@@ -181,6 +185,10 @@ def make_agent_fns(config: TrainConfig):
             episode=jnp.zeros((), jnp.int32), streak=jnp.zeros((), jnp.int32),
             solved_episode=jnp.full((), -1, jnp.int32), hparams=hparams)
 
+    # with finite shots the rollout keeps each measured PQC estimate: the update reuses it
+    # as the forward value (the paper's stack runs the forward circuit once, when acting)
+    # and runs only the parameter-shift circuits of the gradient
+    keep_pqc = getattr(getattr(actor, "pqc", None), "shots", None) is not None
     block = min(_BLOCK_STEPS, max_steps)
     n_blocks = -(-max_steps // block)
     t_pad = n_blocks * block
@@ -192,8 +200,8 @@ def make_agent_fns(config: TrainConfig):
             return x
         return lax.psum(x.astype(jnp.int32), axis_name) > 0
 
-    def step_keys(key: jax.Array) -> jax.Array:
-        return jax.vmap(functools.partial(jax.random.fold_in, key))(jnp.arange(t_pad))
+    def block_keys(key: jax.Array) -> jax.Array:
+        return jax.vmap(functools.partial(jax.random.fold_in, key))(jnp.arange(n_blocks))
 
     def rollout(actor_params, k_reset, k_act, k_pqc, axis_name):
         obs0, env_state0 = reset(k_reset, env_params)
@@ -201,7 +209,8 @@ def make_agent_fns(config: TrainConfig):
                            action=jnp.zeros((t_pad,), jnp.int32),
                            reward=jnp.zeros((t_pad,), obs0.dtype),
                            terminated=jnp.zeros((t_pad,), bool),
-                           valid=jnp.zeros((t_pad,), bool))
+                           valid=jnp.zeros((t_pad,), bool),
+                           pqc_out=jnp.zeros((t_pad,), obs0.dtype))
 
         def running(carry):
             t, _, _, done, _ = carry
@@ -209,7 +218,13 @@ def make_agent_fns(config: TrainConfig):
 
         def env_step(carry):
             t, obs, env_state, done, traj = carry
-            logits = actor.apply(actor_params, obs, jax.random.fold_in(k_pqc, t))
+            k_t = jax.random.fold_in(k_pqc, t)
+            if keep_pqc:
+                z = actor.apply(actor_params, obs, k_t, method="expval")
+                logits = actor.apply(actor_params, z, method="head")
+            else:
+                z = jnp.zeros((), obs.dtype)
+                logits = actor.apply(actor_params, obs, k_t)
             k_a = jax.random.fold_in(k_act, t)
             action = jax.random.categorical(k_a, logits).astype(jnp.int32)
             next_obs, next_state, reward, terminated, truncated, _ = step(
@@ -219,7 +234,7 @@ def make_agent_fns(config: TrainConfig):
                 obs=traj.obs.at[t].set(obs), action=traj.action.at[t].set(action),
                 reward=traj.reward.at[t].set(jnp.where(valid, reward, 0.0)),
                 terminated=traj.terminated.at[t].set(terminated & valid),
-                valid=traj.valid.at[t].set(valid))
+                valid=traj.valid.at[t].set(valid), pqc_out=traj.pqc_out.at[t].set(z))
             # after the end, the carry holds s_T (the state the bootstrap value is taken in)
             obs = jnp.where(done, obs, next_obs)
             env_state = jax.tree.map(lambda o, n: jnp.where(done, o, n), env_state, next_state)
@@ -235,30 +250,26 @@ def make_agent_fns(config: TrainConfig):
     def blocked(x):
         return x.reshape((n_blocks, block) + x.shape[1:])
 
-    def block_map(fn, active, xs, zeros):
-        """``fn`` on each time block whose steps are not all padding (a real ``lax.cond``:
-        skipped blocks cost nothing); ``zeros`` elsewhere."""
-        def body(_, inp):
-            a, x = inp
-            return None, lax.cond(a, fn, lambda _: zeros, x)
-        return lax.scan(body, None, (active, xs))[1]
-
-    def block_grad_sum(loss_fn, params, active, xs):
-        """``sum_b grad loss_fn(params, xs[b])`` over active blocks, and the summed loss."""
-        zero = (jnp.zeros(()), jax.tree.map(jnp.zeros_like, params))
+    def block_grad_sum(loss_fn, params, active, xs, aux_zeros):
+        """``sum_b grad loss_fn(params, xs[b])`` over the active blocks (a real ``lax.cond``:
+        skipped blocks cost nothing), the summed loss, and the per-block auxiliary outputs
+        stacked (``aux_zeros`` on skipped blocks)."""
+        zero = ((jnp.zeros(()), aux_zeros), jax.tree.map(jnp.zeros_like, params))
 
         def body(acc, inp):
             a, x = inp
-            out = lax.cond(a, lambda x: jax.value_and_grad(loss_fn)(params, x),
-                           lambda _: zero, x)
-            return jax.tree.map(jnp.add, acc, out), None
+            (loss, aux), grads = lax.cond(
+                a, lambda x: jax.value_and_grad(loss_fn, has_aux=True)(params, x),
+                lambda _: zero, x)
+            return jax.tree.map(jnp.add, acc, (loss, grads)), aux
 
-        return lax.scan(body, zero, (active, xs))[0]
+        (loss, grads), aux = lax.scan(body, (jnp.zeros(()), zero[1]), (active, xs))
+        return loss, grads, aux
 
     def episode_step(state: TrainState, axis_name=None):
         hp = state.hparams
         ep_key = jax.random.fold_in(jax.random.wrap_key_data(state.key_data), state.episode)
-        k_reset, k_act, k_apqc, k_cpqc = jax.random.split(ep_key, 4)
+        k_reset, k_act, k_apqc, k_cpqc, k_ashift = jax.random.split(ep_key, 5)
 
         # COLLECT TRAJECTORY (actor only)
         traj, final_obs, t_end = rollout(state.actor_params, k_reset, k_act, k_apqc,
@@ -270,47 +281,44 @@ def make_agent_fns(config: TrainConfig):
         # t_end is the same for the whole batch: block activity is unbatched
         active = jnp.arange(n_blocks) * block < t_end
 
-        # RETURNS and ADVANTAGES (critic values in blocks)
-        critic_keys = step_keys(k_cpqc)
-        key_final = jax.random.fold_in(k_cpqc, t_pad)
-
-        def critic_values(critic_params, obs, keys):
-            return jax.vmap(lambda o, k: critic.apply(critic_params, o, k))(obs, keys)
-
-        values = block_map(lambda x: critic_values(state.critic_params, *x), active,
-                           (blocked(traj.obs), blocked(critic_keys)),
-                           jnp.zeros((block,), traj.reward.dtype)).reshape(t_pad)
+        # RETURNS: R_T = V(s_T), then backwards (they need no other critic value)
+        block_critic_keys = block_keys(k_cpqc)
+        key_final = jax.random.fold_in(k_cpqc, n_blocks)
         v_final = critic.apply(state.critic_params, final_obs, key_final)
         returns = discounted_returns(traj.reward, traj.terminated, traj.valid, v_final,
                                      hp.gamma)
         returns = jnp.where(hp.normalize_returns > 0.5,
                             normalize_over_valid(returns, traj.valid), returns)
-        advantage = returns - values
 
-        # UPDATE critic: sum_k w_k H(R_k - v_k), blocks
+        # UPDATE critic: sum_k w_k H(R_k - v_k) over blocks; the forward pass's v_k are
+        # also the baseline of the advantage (one critic evaluation per step, as in the paper)
         def critic_block_loss(critic_params, x):
-            obs, keys, ret_b, w = x
-            v = critic_values(critic_params, obs, keys)
-            return jnp.sum(w * huber(lax.stop_gradient(ret_b) - v, hp.huber_delta))
+            obs, key, ret_b, w = x
+            v = critic.apply(critic_params, obs, key)
+            return jnp.sum(w * huber(lax.stop_gradient(ret_b) - v, hp.huber_delta)), v
 
-        c_loss, c_grads = block_grad_sum(
+        c_loss, c_grads, values = block_grad_sum(
             critic_block_loss, state.critic_params, active,
-            (blocked(traj.obs), blocked(critic_keys), blocked(returns), blocked(weight)))
+            (blocked(traj.obs), block_critic_keys, blocked(returns), blocked(weight)),
+            jnp.zeros((block,), traj.reward.dtype))
+        advantage = returns - values.reshape(t_pad)
 
-        # UPDATE actor: recompute log pi with the rollout's own PQC keys
-        actor_keys = step_keys(k_apqc)
+        # UPDATE actor: log pi of the actions taken, from the rollout's own PQC estimates
+        # (finite shots) or recomputed (exact / classical); the gradient's parameter-shift
+        # circuits draw fresh shots from the block keys
+        block_actor_keys = block_keys(k_ashift)
 
         def actor_block_loss(actor_params, x):
-            obs, keys, actions, adv, w = x
-            logits = jax.vmap(lambda o, k: actor.apply(actor_params, o, k))(obs, keys)
+            obs, key, actions, adv, w, z = x
+            logits = actor.apply(actor_params, obs, key, z if keep_pqc else None)
             log_prob = jnp.take_along_axis(jax.nn.log_softmax(logits), actions[:, None],
                                            axis=-1)[:, 0]
-            return -jnp.sum(w * lax.stop_gradient(adv) * log_prob)
+            return -jnp.sum(w * lax.stop_gradient(adv) * log_prob), None
 
-        a_loss, a_grads = block_grad_sum(
+        a_loss, a_grads, _ = block_grad_sum(
             actor_block_loss, state.actor_params, active,
-            (blocked(traj.obs), blocked(actor_keys), blocked(traj.action),
-             blocked(advantage), blocked(weight)))
+            (blocked(traj.obs), block_actor_keys, blocked(traj.action),
+             blocked(advantage), blocked(weight), blocked(traj.pqc_out)), None)
 
         def adam_step(params, grads, opt_state, lr):
             updates, opt_state = adam.update(grads, opt_state, params)

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from qjax.env import encode_beta, reduced_state
 from qjax.models.pqc import PQCConfig
-from qjax.quantum import pqc_expval
+from qjax.quantum import observed_shot_expval, pqc_expval
 
 __all__ = [
     "MODEL_NAMES",
@@ -26,6 +26,7 @@ __all__ = [
     "ClassicalCritic",
     "HybridActor",
     "HybridCritic",
+    "RepeatedDense",
     "TorchDense",
     "make_models",
 ]
@@ -56,6 +57,23 @@ class TorchDense(nn.Module):
         return jnp.dot(x, kernel) + bias
 
 
+class RepeatedDense(nn.Module):
+    """``TorchDense(features)`` applied to a scalar repeated ``repeat`` times, computed as
+    ``z * kernel.sum(0) + bias`` (the same function, parameters and gradients; ``repeat``
+    times fewer multiplies). The paper's hybrid heads repeat the PQC output 32 times into
+    a Dense layer; the parameters are those of that layer (kernel ``(repeat, features)``,
+    PyTorch init with fan-in ``repeat``)."""
+
+    features: int
+    repeat: int
+
+    @nn.compact
+    def __call__(self, z: jax.Array) -> jax.Array:
+        kernel = self.param("kernel", _torch_uniform(self.repeat), (self.repeat, self.features))
+        bias = self.param("bias", _torch_uniform(self.repeat), (self.features,))
+        return jnp.asarray(z)[..., None] * jnp.sum(kernel, axis=0) + bias
+
+
 def _theta_init(key, shape=(), dtype=jnp.float32):
     return jax.random.uniform(key, shape, dtype, -jnp.pi, jnp.pi)
 
@@ -71,23 +89,29 @@ class _HybridBase(nn.Module):
 
     def setup(self):
         self.theta = self.param("theta", _theta_init, ())
-        self.hidden_layer = TorchDense(self.hidden)
+        self.hidden_layer = RepeatedDense(self.hidden, self.repeat)
         self.output_layer = TorchDense(self.out)
 
-    def expval(self, obs: jax.Array, key: jax.Array | None = None) -> jax.Array:
+    def expval(self, obs: jax.Array, key: jax.Array | None = None,
+               observed: jax.Array | None = None) -> jax.Array:
         """The PQC output <Z> for observations ``(..., 4)``: shape ``(...)``.
 
         ``key`` is needed when ``pqc.shots`` is set; one key covers the whole batch
-        (independent shots per element).
+        (independent shots per element). ``observed``: with finite shots, estimates already
+        measured for these observations (e.g. while acting); they are returned as they are,
+        and ``key`` then only feeds the parameter-shift circuits of the gradient
+        (:func:`qjax.quantum.observed_shot_expval`). Ignored without shots (the exact value
+        is recomputed).
         """
         beta = encode_beta(obs)
+        if observed is not None and self.pqc.shots is not None:
+            return observed_shot_expval(observed, key, beta, self.theta, self.pqc.shots,
+                                        self.pqc.noise, mitigate=self.pqc.mitigate)
         return pqc_expval(key, beta, self.theta, shots=self.pqc.shots, noise=self.pqc.noise,
                           mitigate=self.pqc.mitigate)
 
     def _head(self, z: jax.Array) -> jax.Array:
-        z = jnp.asarray(z)
-        h = jnp.repeat(z[..., None], self.repeat, axis=-1)
-        h = nn.relu(self.hidden_layer(h))
+        h = nn.relu(self.hidden_layer(z))
         return self.output_layer(h)
 
 
@@ -105,8 +129,9 @@ class HybridActor(_HybridBase):
     def head(self, z: jax.Array) -> jax.Array:
         return self._head(z)
 
-    def __call__(self, obs: jax.Array, key: jax.Array | None = None) -> jax.Array:
-        return self._head(self.expval(obs, key))
+    def __call__(self, obs: jax.Array, key: jax.Array | None = None,
+                 observed: jax.Array | None = None) -> jax.Array:
+        return self._head(self.expval(obs, key, observed))
 
 
 class HybridCritic(_HybridBase):
@@ -118,8 +143,9 @@ class HybridCritic(_HybridBase):
     def head(self, z: jax.Array) -> jax.Array:
         return self._head(z)[..., 0]
 
-    def __call__(self, obs: jax.Array, key: jax.Array | None = None) -> jax.Array:
-        return self.head(self.expval(obs, key))
+    def __call__(self, obs: jax.Array, key: jax.Array | None = None,
+                 observed: jax.Array | None = None) -> jax.Array:
+        return self.head(self.expval(obs, key, observed))
 
 
 class _ClassicalBase(nn.Module):
@@ -144,8 +170,9 @@ class ClassicalActor(_ClassicalBase):
 
     out: int = 2
 
-    def __call__(self, obs: jax.Array, key: jax.Array | None = None) -> jax.Array:
-        del key
+    def __call__(self, obs: jax.Array, key: jax.Array | None = None,
+                 observed: jax.Array | None = None) -> jax.Array:
+        del key, observed
         return self._mlp(obs)
 
 
@@ -154,8 +181,9 @@ class ClassicalCritic(_ClassicalBase):
 
     out: int = 1
 
-    def __call__(self, obs: jax.Array, key: jax.Array | None = None) -> jax.Array:
-        del key
+    def __call__(self, obs: jax.Array, key: jax.Array | None = None,
+                 observed: jax.Array | None = None) -> jax.Array:
+        del key, observed
         return self._mlp(obs)[..., 0]
 
 

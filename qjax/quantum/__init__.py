@@ -6,6 +6,7 @@ of reading 1: the ideal circuit for ``noise=None``, else the device model of
 """
 
 from qjax.quantum import gates
+from qjax.quantum.sampling import binomial
 from qjax.quantum.circuit import (
     check_beta,
     circuit_unitary,
@@ -14,6 +15,7 @@ from qjax.quantum.circuit import (
     expval_density,
     expval_statevector,
     prob_one_noiseless,
+    sincos,
     statevector,
 )
 from qjax.quantum.noise import (
@@ -29,6 +31,7 @@ from qjax.quantum.shots import (
     check_shots,
     estimate_from_prob_one,
     measured_expval,
+    observed_shot_expval,
     parameter_shift_expval,
     pqc_expval,
     prob_one,
@@ -39,6 +42,7 @@ from qjax.quantum.shots import (
 __all__ = [
     "NoiseProfile",
     "apply_readout",
+    "binomial",
     "check_beta",
     "check_shots",
     "circuit_unitary",
@@ -51,6 +55,7 @@ __all__ = [
     "measured_expval",
     "mitigate_prob_one",
     "noisy_density_matrix",
+    "observed_shot_expval",
     "parameter_shift_expval",
     "pqc_expval",
     "prob_one",
@@ -60,6 +65,7 @@ __all__ = [
     "prx_sequence_jax",
     "sample_counts",
     "shot_expval",
+    "sincos",
     "statevector",
     "to_qiskit",
     "to_qiskit_prx",

@@ -23,12 +23,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qjax.quantum.sampling import binomial
 from qjax.quantum.circuit import check_beta, expval
 
 __all__ = [
     "check_shots",
     "estimate_from_prob_one",
     "measured_expval",
+    "observed_shot_expval",
     "parameter_shift_expval",
     "pqc_expval",
     "prob_one",
@@ -63,10 +65,10 @@ def prob_one(beta: jax.Array, theta: jax.Array, noise=None) -> jax.Array:
 
 
 def sample_counts(key: jax.Array, p_one: jax.Array, shots) -> jax.Array:
-    """Number of 1-outcomes in ``shots`` draws, ``Binomial(shots, p_one)`` (float array)."""
+    """Number of 1-outcomes in ``shots`` draws, ``Binomial(shots, p_one)`` (float array;
+    :func:`qjax.quantum.sampling.binomial`)."""
     p = jnp.clip(jnp.asarray(p_one), 0.0, 1.0)
-    n = jnp.broadcast_to(jnp.asarray(shots, p.dtype), p.shape)
-    return jax.random.binomial(key, n, p, shape=p.shape, dtype=p.dtype)
+    return binomial(key, shots, p)
 
 
 def estimate_from_prob_one(key: jax.Array, p_one: jax.Array, shots, noise=None, *,
@@ -108,30 +110,30 @@ def _fwd(key, beta, theta, shots, noise, mitigate):
 
 def _bwd(noise, mitigate, res, g):
     key, beta, theta, shots = res
-    key_theta, key_beta = jax.random.split(jax.random.fold_in(key, 1))
-
-    def shifted_pair(k, b, t_plus, t_minus, b_plus=None, b_minus=None):
-        k_plus, k_minus = jax.random.split(k)
-        bp = b if b_plus is None else b_plus
-        bm = b if b_minus is None else b_minus
-        f_plus = estimate_from_prob_one(k_plus, prob_one(bp, t_plus, noise), shots, noise,
-                                        mitigate=mitigate)
-        f_minus = estimate_from_prob_one(k_minus, prob_one(bm, t_minus, noise), shots, noise,
-                                         mitigate=mitigate)
-        return 0.5 * (f_plus - f_minus)
-
-    d_theta = shifted_pair(key_theta, beta, theta + SHIFT, theta - SHIFT)
-    g_theta = g * d_theta
-    # theta may have been broadcast against beta's batch: sum back to its shape.
-    g_theta = _unbroadcast(g_theta, jnp.shape(theta))
-
-    keys_b = jax.random.split(key_beta, 3)
-    d_beta = []
-    for i in range(3):
-        e = jnp.zeros((3,), beta.dtype).at[i].set(SHIFT)
-        d_beta.append(shifted_pair(keys_b[i], beta, theta, theta, beta + e, beta - e))
-    g_beta = _unbroadcast(g[..., None] * jnp.stack(d_beta, -1), beta.shape)
+    g_beta, g_theta = _shift_cotangents(jax.random.fold_in(key, 1), beta, theta, shots,
+                                        noise, mitigate, g)
     return None, g_beta, g_theta, None
+
+
+def _shift_cotangents(key, beta, theta, shots, noise, mitigate, g):
+    """Cotangents of ``beta`` and ``theta`` by the N-shot parameter-shift rule: each shifted
+    circuit is a fresh N-shot estimate (one sampler call per (+, -) pair)."""
+    keys = jax.random.split(key, 4)
+
+    def shifted_pair(k, b_plus, b_minus, t_plus, t_minus):
+        p = jnp.stack([prob_one(b_plus, t_plus, noise), prob_one(b_minus, t_minus, noise)])
+        f = estimate_from_prob_one(k, p, shots, noise, mitigate=mitigate)
+        return 0.5 * (f[0] - f[1])
+
+    d_theta = shifted_pair(keys[0], beta, beta, theta + SHIFT, theta - SHIFT)
+    # theta may have been broadcast against beta's batch: sum back to its shape.
+    g_theta = _unbroadcast(g * d_theta, jnp.shape(theta))
+    d_beta = []
+    for i in range(3):  # dead code (and skipped by XLA) when beta needs no gradient
+        e = jnp.zeros((3,), beta.dtype).at[i].set(SHIFT)
+        d_beta.append(shifted_pair(keys[1 + i], beta + e, beta - e, theta, theta))
+    g_beta = _unbroadcast(g[..., None] * jnp.stack(d_beta, -1), beta.shape)
+    return g_beta, g_theta
 
 
 def _unbroadcast(x, shape):
@@ -176,6 +178,52 @@ def _shot_expval_bcast(key, beta_b, theta, theta_b, shots, noise, mitigate):
     # theta is broadcast outside the custom_vjp so that its cotangent is reduced by JAX.
     del theta
     return _shot_expval(key, beta_b, theta_b, shots, noise, mitigate)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(5, 6))
+def _observed(z, key, beta, theta, shots, noise, mitigate):
+    del key, beta, theta, shots
+    return z
+
+
+def _observed_fwd(z, key, beta, theta, shots, noise, mitigate):
+    return z, (key, beta, theta, shots)
+
+
+def _observed_bwd(noise, mitigate, res, g):
+    key, beta, theta, shots = res
+    g_beta, g_theta = _shift_cotangents(key, beta, theta, shots, noise, mitigate, g)
+    return None, None, g_beta, g_theta, None
+
+
+_observed.defvjp(_observed_fwd, _observed_bwd)
+
+
+def observed_shot_expval(z: jax.Array, key: jax.Array, beta: jax.Array, theta: jax.Array,
+                         shots, noise=None, *, mitigate: bool = False) -> jax.Array:
+    """An N-shot estimate ``z`` that was *already measured* (e.g. while acting), made
+    differentiable: returns ``z`` unchanged; its gradient is the N-shot parameter-shift
+    estimate with fresh shots drawn from ``key``, exactly as :func:`shot_expval`'s.
+
+    This is how the paper's stack trains: the forward circuit runs once, when the action is
+    chosen, and the backward pass runs the shifted circuits. ``z`` carries no gradient.
+
+    Args:
+        z: the measured estimate, shape ``broadcast(beta.shape[:-1], theta.shape)``.
+        key: PRNG key of the shifted circuits (use a fresh one per gradient).
+        beta, theta, shots, noise, mitigate: as for :func:`shot_expval`.
+    """
+    check_shots(shots)
+    beta = check_beta(beta)
+    theta = jnp.asarray(theta, beta.dtype)
+    out_shape = jnp.broadcast_shapes(beta.shape[:-1], theta.shape)
+    z = jnp.asarray(z, beta.dtype)
+    if z.shape != out_shape:
+        raise ValueError(f"z has shape {z.shape}, the circuit batch is {out_shape}")
+    beta_b = jnp.broadcast_to(beta, out_shape + (3,))
+    theta_b = jnp.broadcast_to(theta, out_shape)
+    return _observed(jax.lax.stop_gradient(z), key, beta_b, theta_b,
+                     jnp.asarray(shots, beta.dtype), noise, mitigate)
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(2, 3))

@@ -43,7 +43,7 @@ def test_restore_gives_identical_actions(run):
         key = jax.random.key(7)
         action, logits = policy(key, obs)
         k_pqc, k_act = jax.random.split(key)
-        want = actor.apply(live, obs, k_pqc)
+        want = jax.jit(actor.apply)(live, obs, k_pqc)  # jit vs jit: same XLA program
         np.testing.assert_array_equal(np.asarray(logits), np.asarray(want))
         np.testing.assert_array_equal(action, jax.random.categorical(k_act, want))
         # and exact-PQC greedy policies agree too

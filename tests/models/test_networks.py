@@ -15,6 +15,7 @@ from qjax.models import (
     PQCConfig,
     make_models,
 )
+from qjax.models.networks import RepeatedDense, TorchDense
 from qjax.quantum import expval
 
 OBS = jax.random.uniform(jax.random.key(3), (7, 4), minval=-1.0, maxval=1.0)
@@ -52,14 +53,36 @@ def test_hybrid_is_pqc_then_head():
     zc = expval(encode_beta(OBS), vc["params"]["theta"])
     np.testing.assert_allclose(critic.apply(vc, OBS), critic.apply(vc, zc, method="head"),
                                rtol=1e-6)
-    # the head sees z repeated 32 times: Dense(32) on the copies = z * column sums
-    k = va["params"]["hidden_layer"]["kernel"]
-    b = va["params"]["hidden_layer"]["bias"]
+    # the head is the paper's: z repeated 32 times -> Dense(32) ReLU -> Dense(2), here
+    # literally (float64 NumPy, the repeated vector through the full matrix)
+    k = np.asarray(va["params"]["hidden_layer"]["kernel"], np.float64)
+    b = np.asarray(va["params"]["hidden_layer"]["bias"], np.float64)
     w2 = va["params"]["output_layer"]
-    h = np.maximum(np.asarray(z)[:, None] * np.asarray(k).sum(0) + np.asarray(b), 0.0)
+    rep = np.repeat(np.asarray(z, np.float64)[:, None], 32, axis=1)
+    h = np.maximum(rep @ k + b, 0.0)
     np.testing.assert_allclose(actor.apply(va, z, method="head"),
                                h @ np.asarray(w2["kernel"]) + np.asarray(w2["bias"]),
                                rtol=1e-5, atol=1e-6)
+
+
+def test_repeated_dense_is_dense_on_copies():
+    """RepeatedDense = TorchDense on the repeated input: same init (same key), output and
+    gradients (to float32 rounding)."""
+    z = jax.random.uniform(jax.random.key(3), (17,), minval=-1.0, maxval=1.0)
+    fast, dense = RepeatedDense(8, repeat=32), TorchDense(8)
+    copies = jnp.repeat(z[:, None], 32, axis=1)
+    pf = fast.init(jax.random.key(4), z)
+    pd = dense.init(jax.random.key(4), copies)
+    for a_, b_ in zip(jax.tree.leaves(pf), jax.tree.leaves(pd)):
+        np.testing.assert_array_equal(a_, b_)
+    g = jax.random.normal(jax.random.key(5), (17, 8))
+    lf = lambda p, z: jnp.sum(g * fast.apply(p, z))  # noqa: E731
+    ld = lambda p, z: jnp.sum(g * dense.apply(p, jnp.repeat(z[:, None], 32, axis=1)))  # noqa: E731
+    np.testing.assert_allclose(fast.apply(pf, z), dense.apply(pd, copies), rtol=1e-5,
+                               atol=1e-6)
+    for a_, b_ in zip(jax.tree.leaves(jax.grad(lf, argnums=(0, 1))(pf, z)),
+                      jax.tree.leaves(jax.grad(ld, argnums=(0, 1))(pd, z))):
+        np.testing.assert_allclose(a_, b_, rtol=1e-5, atol=1e-5)
 
 
 def test_actor_and_critic_thetas_differ_and_seed_dependent():

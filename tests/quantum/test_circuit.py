@@ -112,3 +112,20 @@ def test_bad_beta_shape_refused(bad):
         q.expval(bad, 0.1)
     with pytest.raises(ValueError):
         q.to_qiskit(bad, 0.1)
+
+
+def test_sincos_accuracy_against_float64_numpy():
+    """float32 sincos (range reduction + polynomials) within 2e-7 of float64 NumPy for
+    |x| <= 1e5, including the multiples of pi/2 where the reduction switches."""
+    rng = np.random.default_rng(0)
+    grid = np.arange(-4000, 4001) * (np.pi / 2)
+    x = np.concatenate([rng.uniform(-np.pi, np.pi, 200_000), rng.uniform(-1e5, 1e5, 200_000),
+                        grid, np.nextafter(grid.astype(np.float32), np.float32(np.inf)),
+                        [0.0, -0.0]]).astype(np.float32)
+    s, c = jax.jit(q.sincos)(jnp.asarray(x))
+    xd = x.astype(np.float64)
+    assert np.max(np.abs(np.asarray(s, np.float64) - np.sin(xd))) < 2e-7
+    assert np.max(np.abs(np.asarray(c, np.float64) - np.cos(xd))) < 2e-7
+    # the derivative (autodiff through the polynomial) is cos to the same accuracy
+    ds = jax.vmap(jax.grad(lambda t: q.sincos(t)[0]))(jnp.asarray(x[:10_000]))
+    assert np.max(np.abs(np.asarray(ds, np.float64) - np.cos(xd[:10_000]))) < 3e-7

@@ -131,3 +131,26 @@ def test_pqc_modes():
 def test_bad_shots_refused(shots):
     with pytest.raises(ValueError, match="shots"):
         q.shot_expval(jax.random.key(0), jnp.zeros(3), 0.1, shots)
+
+
+@pytest.mark.parametrize("shots", [64, 1024])
+def test_observed_estimate_forward_and_gradient(shots):
+    """observed_shot_expval returns the measured z unchanged; its gradient is the N-shot
+    parameter shift (mean = exact gradient, variance [(1-f+^2) + (1-f-^2)] / (4N))."""
+    beta = jnp.array([0.3, -0.4, 0.9])
+    theta = jnp.float32(0.7)
+    z = jnp.float32(0.123)
+    assert q.observed_shot_expval(z, jax.random.key(0), beta, theta, shots) == z
+    m = 20_000
+    keys = jax.random.split(jax.random.key(20 + shots), m)
+    grads = np.asarray(jax.vmap(jax.grad(
+        lambda t, k: q.observed_shot_expval(z, k, beta, t, shots)))(
+        jnp.broadcast_to(theta, (m,)), keys), dtype=np.float64)
+    exact = float(jax.grad(lambda t: q.expval(beta, t))(theta))
+    fp = float(q.expval(beta, theta + math.pi / 2))
+    fm = float(q.expval(beta, theta - math.pi / 2))
+    var = ((1 - fp**2) + (1 - fm**2)) / (4 * shots)
+    assert abs(grads.mean() - exact) < 5 * math.sqrt(var / m)
+    assert abs(grads.var() - var) < 0.1 * var
+    with pytest.raises(ValueError, match="shape"):
+        q.observed_shot_expval(jnp.zeros(3), jax.random.key(0), beta, theta, shots)

@@ -1,0 +1,159 @@
+"""Exact ``Binomial(n, p)`` sampling that stays fast under ``vmap``.
+
+``jax.random.binomial`` runs two data-dependent ``while`` loops on every call (BTRS
+rejection rounds and a geometric-sum inversion loop), each iteration drawing fresh
+uniforms for every lane; under ``vmap`` every lane pays for the slowest one. In the
+parameter-shift training of the hybrid models that sampler was ~80 % of the run time.
+
+This sampler draws the same distribution with a fixed amount of work per lane:
+
+* ``n q >= 10`` (``q = min(p, 1 - p)``): the transformed-rejection algorithm with squeeze,
+  BTRS (Hörmann 1993, "The generation of binomial random variates", J. Stat. Comput.
+  Simul. 46; the variant TensorFlow and ``jax.random.binomial`` use), with
+  :data:`ROUNDS` proposal rounds drawn *at once* and the first accepted one taken. A lane
+  that rejects all of them (probability ``< 3e-4`` per lane) continues in a ``while``
+  loop, so the result is exact; the loop body runs only when some lane needs it.
+* ``n q < 10``: sequential inversion from ``k = 0`` with the pmf recursion
+  ``f(k) = f(k - 1) (n - k + 1) / k * q / (1 - q)``, one uniform per lane, in a loop
+  that runs only while some lane of the batch is still searching (zero iterations when
+  no lane needs it).
+
+Accuracy is that of the float type (float32 by default), as for any sampler.
+Tests: ``tests/quantum/test_sampling.py`` (chi-square against the exact pmf of
+``scipy.stats.binom`` for small and large ``n q``, both tails, ``p`` in {0, 1}, array ``n``).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+__all__ = ["ROUNDS", "binomial"]
+
+#: BTRS proposal rounds drawn in one vectorised pass (acceptance is 0.75-0.87 per round
+#: for ``n q >= 10``, so 1e-5 to 2e-4 of the lanes fall through to the ``while`` loop).
+ROUNDS = 6
+
+# Stirling-series tails log(k!) - [(k + 1/2) log(k + 1) - (k + 1) + log(2 pi)/2] for
+# k = 0..9 (the table of Hörmann's BTRS; larger k use the series).
+_STIRLING_TAIL = (0.0810614667953272, 0.0413406959554092, 0.0276779256849983,
+                  0.02079067210376509, 0.0166446911898211, 0.0138761288230707,
+                  0.0118967099458917, 0.0104112652619720, 0.00925546218271273,
+                  0.00833056343336287)
+
+
+def _stirling_tail(k: jax.Array) -> jax.Array:
+    # the table by compare-and-select (a gather does not fuse on CPU), the series above 9
+    kp1sq = (k + 1.0) * (k + 1.0)
+    out = (1.0 / 12 - (1.0 / 360 - 1.0 / 1260 / kp1sq) / kp1sq) / (k + 1.0)
+    kc = jnp.floor(jnp.clip(k, 0.0, 9.0))
+    for j, value in enumerate(_STIRLING_TAIL):
+        out = jnp.where((k <= 9.0) & (kc == j), value, out)
+    return out
+
+
+def _btrs_round(u, v, n, q):
+    """One BTRS proposal per lane: ``(k, accepted)`` (``u``, ``v`` uniform in [0, 1))."""
+    stddev = jnp.sqrt(n * q * (1.0 - q))
+    b = 1.15 + 2.53 * stddev
+    a = -0.0873 + 0.0248 * b + 0.01 * q
+    c = n * q + 0.5
+    v_r = 0.92 - 4.2 / b
+    r = q / (1.0 - q)
+    alpha = (2.83 + 5.1 / b) * stddev
+    m = jnp.floor((n + 1.0) * q)
+    u = u - 0.5
+    us = 0.5 - jnp.abs(u)
+    k = jnp.floor((2.0 * a / us + b) * u + c)
+    squeeze = (us >= 0.07) & (v <= v_r)
+    outside = (k < 0) | (k > n)
+    log_v = jnp.log(v * alpha / (a / (us * us) + b))
+    bound = ((m + 0.5) * jnp.log((m + 1.0) / (r * (n - m + 1.0)))
+             + (n + 1.0) * jnp.log((n - m + 1.0) / (n - k + 1.0))
+             + (k + 0.5) * jnp.log(r * (n - k + 1.0) / (k + 1.0))
+             + _stirling_tail(m) + _stirling_tail(n - m)
+             - _stirling_tail(k) - _stirling_tail(n - k))
+    return k, squeeze | (~outside & (log_v <= bound))
+
+
+def _btrs(key, u, n, q, use):
+    """BTRS for the lanes where ``use`` (``n q >= 10``), given ``2 ROUNDS`` proposal
+    uniforms ``u[2 i], u[2 i + 1]`` per lane; other lanes: any value, ignored."""
+    k = jnp.zeros_like(q)
+    accepted = ~use
+    for i in reversed(range(ROUNDS)):  # elementwise "first accepted round wins"
+        k_i, acc_i = _btrs_round(u[2 * i], u[2 * i + 1], n, q)
+        k = jnp.where(acc_i, k_i, k)
+        accepted = accepted | acc_i
+
+    def more(carry):  # (the cap only guards against a bug: 0.25**1000 = 0)
+        return jnp.any(~carry[1]) & (carry[2] < 1000)
+
+    def another_round(carry):
+        k, accepted, i = carry
+        uv = jax.random.uniform(jax.random.fold_in(key, i), (2,) + q.shape, q.dtype)
+        k_new, acc = _btrs_round(uv[0], uv[1], n, q)
+        take = ~accepted & acc
+        return jnp.where(take, k_new, k), accepted | acc, i + 1
+
+    k, _, _ = lax.while_loop(more, another_round, (k, accepted, jnp.ones((), jnp.int32)))
+    return k
+
+
+def _inversion(u, n, q, use):
+    """Sequential inversion for the lanes where ``use`` (``n q < 10``), given one uniform
+    ``u`` per lane; 0 elsewhere."""
+    u = jnp.where(use, u, 0.0)
+    r = q / (1.0 - q)
+    pmf = jnp.exp(n * jnp.log1p(-q))  # f(0) = (1 - q)^n >= e^-10 here
+    cdf = pmf
+
+    def searching(k, cdf, pmf):
+        # stop at k = n, and once the pmf has underflowed past the mode (cdf saturated)
+        return (u > cdf) & (k < n) & (pmf > 0)
+
+    def more(carry):
+        return jnp.any(searching(*carry))
+
+    def next_k(carry):
+        k, cdf, pmf = carry
+        go = searching(k, cdf, pmf)
+        k1 = k + 1.0
+        pmf1 = pmf * (n - k) / k1 * r
+        return (jnp.where(go, k1, k), jnp.where(go, cdf + pmf1, cdf),
+                jnp.where(go, pmf1, pmf))
+
+    k, _, _ = lax.while_loop(more, next_k, (jnp.zeros_like(q), cdf, pmf))
+    return k
+
+
+def binomial(key: jax.Array, n, p) -> jax.Array:
+    """Draw ``Binomial(n, p)`` counts, elementwise (float array of ``p``'s shape and dtype).
+
+    Args:
+        key: PRNG key (one key covers the whole array; lanes are independent).
+        n: trial counts, broadcastable to ``p``; non-integer values are floored.
+        p: success probabilities in [0, 1].
+    Returns:
+        counts as ``p``'s float dtype; NaN where ``p`` is NaN or ``n`` is negative or not
+        finite.
+    """
+    p = jnp.asarray(p)
+    if not jnp.issubdtype(p.dtype, jnp.floating):
+        p = p.astype(jnp.zeros(()).dtype)
+    n = jnp.floor(jnp.broadcast_to(jnp.asarray(n, p.dtype), p.shape))
+    invalid = jnp.isnan(p) | ~jnp.isfinite(n) | (n < 0)
+    n = jnp.where(invalid, 0.0, n)
+    flip = p > 0.5
+    q = jnp.where(invalid, 0.0, jnp.where(flip, 1.0 - p, p))
+    use_inv = n * q < 10.0
+    # one draw of all the uniforms a lane normally needs (random-bit calls, not the
+    # arithmetic, are what costs under vmap); the rare extra BTRS rounds fold in 1, 2, ...
+    u = jax.random.uniform(key, (2 * ROUNDS + 1,) + q.shape, q.dtype)
+    # BTRS lanes see (n, q) = (1e4, 0.5) where inversion is used, so the constants are finite
+    k_b = _btrs(key, u, jnp.where(use_inv, 1e4, n), jnp.where(use_inv, 0.5, q), ~use_inv)
+    k_i = _inversion(u[2 * ROUNDS], n, jnp.where(use_inv, q, 0.0), use_inv)
+    k = jnp.where(use_inv, k_i, k_b)
+    k = jnp.where(flip, n - k, k)
+    return jnp.where(invalid, jnp.nan, k)

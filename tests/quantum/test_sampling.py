@@ -1,0 +1,78 @@
+"""The Binomial(n, p) sampler against the exact pmf (scipy.stats.binom): a chi-square
+goodness-of-fit per case, judged at 5 standard deviations of the chi-square statistic."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import binom
+
+from qjax.quantum import sampling as binomial_module
+from qjax.quantum.sampling import binomial
+
+DRAWS = 200_000
+
+
+def chi_square_z(samples: np.ndarray, n: int, p: float) -> float:
+    """(chi2 - df) / sqrt(2 df) of the samples against Binomial(n, p), bins with an expected
+    count below 5 pooled into their tail."""
+    samples = np.asarray(samples)
+    assert np.all(samples == np.round(samples)) and samples.min() >= 0 and samples.max() <= n
+    m = len(samples)
+    counts = np.bincount(samples.astype(np.int64), minlength=n + 1).astype(np.float64)
+    expected = m * binom.pmf(np.arange(n + 1), n, p)
+    keep = expected >= 5
+    lo, hi = np.flatnonzero(keep)[[0, -1]]
+    obs = np.concatenate([[counts[:lo + 1].sum()], counts[lo + 1:hi], [counts[hi:].sum()]])
+    exp = np.concatenate([[expected[:lo + 1].sum()], expected[lo + 1:hi],
+                          [expected[hi:].sum()]])
+    df = len(obs) - 1
+    chi2 = float(np.sum((obs - exp) ** 2 / exp))
+    return (chi2 - df) / math.sqrt(2 * df)
+
+
+# BTRS (n q >= 10), inversion (n q < 10) either side of the switch, both tails, small n
+CASES = [(1024, 0.5), (1024, 0.3), (1024, 0.93), (1024, 0.0098), (1024, 0.0097),
+         (1024, 0.9991), (1024, 0.0004), (4096, 0.01), (64, 0.2), (7, 0.3), (1, 0.7),
+         (20, 0.5)]
+
+
+@pytest.mark.parametrize("n,p", CASES)
+def test_matches_exact_pmf(n, p):
+    key = jax.random.key(n * 7919 + int(p * 1e4))
+    k = jax.jit(binomial)(key, n, jnp.full((DRAWS,), p, jnp.float32))
+    assert abs(chi_square_z(np.asarray(k), n, p)) < 5
+
+
+def test_vmap_per_lane_keys():
+    """How the models call it: vmapped over per-element keys, scalar shape per call."""
+    n, p = 1024, 0.37
+    keys = jax.random.split(jax.random.key(1), DRAWS)
+    k = jax.jit(jax.vmap(lambda kk: binomial(kk, n, jnp.float32(p))))(keys)
+    assert abs(chi_square_z(np.asarray(k), n, p)) < 5
+
+
+def test_fallback_rounds_are_exact(monkeypatch):
+    """With one proposal round up front, ~20 % of the lanes need the while loop's extra
+    rounds: the distribution is still exact."""
+    monkeypatch.setattr(binomial_module, "ROUNDS", 1)
+    for n, p in [(1024, 0.5), (300, 0.06)]:
+        k = jax.jit(binomial)(jax.random.key(2), n, jnp.full((DRAWS,), p, jnp.float32))
+        assert abs(chi_square_z(np.asarray(k), n, p)) < 5
+
+
+def test_array_n_and_edges():
+    """Per-element n (a shot sweep), p in {0, 1} exact, NaN p gives NaN, float n floored."""
+    n = jnp.asarray([1.0, 7.0, 1024.0, 1024.0, 5.0, 9.9, float("inf"), -3.0])
+    p = jnp.asarray([0.0, 1.0, 0.0, 1.0, float("nan"), 1.0, 0.5, 0.5])
+    k = np.asarray(binomial(jax.random.key(3), n, p))
+    np.testing.assert_array_equal(k[:4], [0, 7, 0, 1024])
+    assert k[5] == 9 and np.all(np.isnan(k[[4, 6, 7]]))
+    ns = np.array([1, 7, 64, 1024])
+    m = 50_000
+    big_n = jnp.asarray(np.repeat(ns, m), jnp.float32)
+    k = np.asarray(binomial(jax.random.key(4), big_n, jnp.full(big_n.shape, 0.42)))
+    for i, nn in enumerate(ns):
+        assert abs(chi_square_z(k[i * m:(i + 1) * m], int(nn), 0.42)) < 5
