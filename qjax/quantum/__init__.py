@@ -6,7 +6,6 @@ of reading 1: the ideal circuit for ``noise=None``, else the device model of
 """
 
 from qjax.quantum import gates
-from qjax.quantum.sampling import binomial
 from qjax.quantum.circuit import (
     check_beta,
     circuit_unitary,
@@ -27,6 +26,7 @@ from qjax.quantum.noise import (
 )
 from qjax.quantum.prx import prx_sequence, prx_sequence_jax
 from qjax.quantum.qiskit_export import to_qiskit, to_qiskit_prx
+from qjax.quantum.sampling import binomial
 from qjax.quantum.shots import (
     check_shots,
     estimate_from_prob_one,

@@ -23,8 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qjax.quantum.sampling import binomial
 from qjax.quantum.circuit import check_beta, expval
+from qjax.quantum.sampling import binomial
 
 __all__ = [
     "check_shots",

@@ -76,8 +76,8 @@ def test_repeated_dense_is_dense_on_copies():
     for a_, b_ in zip(jax.tree.leaves(pf), jax.tree.leaves(pd)):
         np.testing.assert_array_equal(a_, b_)
     g = jax.random.normal(jax.random.key(5), (17, 8))
-    lf = lambda p, z: jnp.sum(g * fast.apply(p, z))  # noqa: E731
-    ld = lambda p, z: jnp.sum(g * dense.apply(p, jnp.repeat(z[:, None], 32, axis=1)))  # noqa: E731
+    lf = lambda p, z: jnp.sum(g * fast.apply(p, z))
+    ld = lambda p, z: jnp.sum(g * dense.apply(p, jnp.repeat(z[:, None], 32, axis=1)))
     np.testing.assert_allclose(fast.apply(pf, z), dense.apply(pd, copies), rtol=1e-5,
                                atol=1e-6)
     for a_, b_ in zip(jax.tree.leaves(jax.grad(lf, argnums=(0, 1))(pf, z)),
