@@ -9,11 +9,9 @@ trainable ``theta`` (as in one agent's forward pass over a batch of states). Col
 * ``qjax_exact``: ``jax.jit(qjax.quantum.expval)`` (closed form) on the whole batch.
 * ``qjax_shots``: ``jax.jit(qjax.quantum.shot_expval)`` with 1024 shots (one binomial draw
   per circuit, the exact sampling distribution of 1024 measurements).
-* ``qjax_exact_poly`` (prototype, not library code): the same closed form with sin/cos
-  from one range reduction to [-pi/2, pi/2] and short polynomials (float32-accurate,
-  max error ~2e-7) instead of XLA's CPU ``sin``/``cos``, which profiling showed to be
-  ~95 % of ``expval``'s time (one XLA ``sin`` costs ~17 multiplies here). A measured
-  suggestion for ``qjax.quantum.circuit.expval``.
+* ``qjax_exact_xla_trig`` (reference, not library code): the same closed form with XLA's
+  ``jnp.sin``/``jnp.cos``, as ``expval`` was before it used ``qjax.quantum.sincos`` (on
+  CPU XLA does not vectorise them: six of them were ~95 % of its time).
 * ``pennylane``: ``default.qubit`` QNode (interface ``"jax"``) under ``jax.jit(jax.vmap(.))``,
   the fastest way PennyLane runs a batch of this circuit on CPU.
 * ``qiskit_statevector``: ``Statevector(qc).expectation_value(Z)`` per circuit, the circuit
@@ -87,38 +85,18 @@ def qjax_shots(betas: np.ndarray, repeats: int) -> dict:
                         repeats=repeats)
 
 
-_SIN = (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800, 1 / 6227020800)
-_COS = (1.0, -1 / 2, 1 / 24, -1 / 720, 1 / 40320, -1 / 3628800, 1 / 479001600,
-        -1 / 87178291200)
+def expval_xla_trig(beta, theta):
+    """:func:`qjax.quantum.expval`'s closed form with XLA's ``sin``/``cos``."""
+    theta = jnp.asarray(theta, beta.dtype)
+    c1, s1 = jnp.cos(beta[..., 0]), jnp.sin(beta[..., 0])
+    return (jnp.sin(theta) * (c1 * jnp.cos(beta[..., 1]) * jnp.sin(beta[..., 2])
+                              + s1 * jnp.cos(beta[..., 2]))
+            - jnp.cos(theta) * c1 * jnp.sin(beta[..., 1]))
 
 
-def sincos_poly(x):
-    """``(sin x, cos x)`` by one reduction ``x = k pi + r`` (|r| <= pi/2) and Horner
-    polynomials in ``r``: only multiplies and adds, which XLA vectorises on CPU."""
-    k = jnp.round(x / math.pi)
-    r = (x - k * 3.140625) - k * 9.67653589793e-4  # two-part pi (Cody-Waite)
-    sign = 1.0 - 2.0 * jnp.mod(k, 2.0)
-    r2 = r * r
-    s = _SIN[-1]
-    for c in _SIN[-2::-1]:
-        s = s * r2 + c
-    c_ = _COS[-1]
-    for c in _COS[-2::-1]:
-        c_ = c_ * r2 + c
-    return sign * r * s, sign * c_
-
-
-def expval_poly(beta, theta):
-    """:func:`qjax.quantum.expval` with :func:`sincos_poly` in place of sin/cos."""
-    s, c = sincos_poly(beta)
-    st, ct = sincos_poly(jnp.asarray(theta, beta.dtype))
-    return (st * (c[..., 0] * c[..., 1] * s[..., 2] + s[..., 0] * c[..., 2])
-            - ct * c[..., 0] * s[..., 1])
-
-
-def qjax_exact_poly(betas: np.ndarray, repeats: int) -> dict:
+def qjax_exact_xla_trig(betas: np.ndarray, repeats: int) -> dict:
     b = jnp.asarray(betas)
-    return bench_jax_fn(expval_poly, (b, jnp.float32(THETA)), batch=len(betas),
+    return bench_jax_fn(expval_xla_trig, (b, jnp.float32(THETA)), batch=len(betas),
                         repeats=repeats)
 
 
@@ -227,17 +205,17 @@ def main(argv=None) -> dict:
         if qk.aer is not None:
             peers.append(("qiskit_aer", qk.aer_sim))
 
-    cols = ["qjax_exact", "qjax_shots", "qjax_exact_poly", "pennylane"] + [n for n, _ in peers]
+    cols = ["qjax_exact", "qjax_shots", "qjax_exact_xla_trig", "pennylane"] + [n for n, _ in peers]
     print("circuits/s (* = capped by the time budget, rate measured on a sub-batch)")
     print(f"{'batch':>7} " + " ".join(f"{c:>18}" for c in cols)
-          + f" {'exact/pennylane':>15} {'poly/pennylane':>14} {'shots/qiskit_basic':>18}"
+          + f" {'exact/pennylane':>15} {'exact/xla_trig':>14} {'shots/qiskit_basic':>18}"
           f" {'shots/aer':>10}")
     rows, prev = [], {}
     for batch in batch_sizes:
         betas = random_betas(batch)
         row = {"batch": batch, "qjax_exact": qjax_exact(betas, repeats),
                "qjax_shots": qjax_shots(betas, repeats),
-               "qjax_exact_poly": qjax_exact_poly(betas, repeats)}
+               "qjax_exact_xla_trig": qjax_exact_xla_trig(betas, repeats)}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # PennyLane asks for complex128 under x32
             row["pennylane"] = pennylane(pl_fn, betas, repeats) if pl_fn else None
@@ -251,7 +229,7 @@ def main(argv=None) -> dict:
                     if row.get(a) and row.get(b) else None)
 
         row["ratio_exact_vs_pennylane"] = ratio("qjax_exact", "pennylane")
-        row["ratio_exact_poly_vs_pennylane"] = ratio("qjax_exact_poly", "pennylane")
+        row["ratio_exact_vs_xla_trig"] = ratio("qjax_exact", "qjax_exact_xla_trig")
         row["ratio_exact_vs_statevector"] = ratio("qjax_exact", "qiskit_statevector")
         row["ratio_shots_vs_qiskit_basic"] = ratio("qjax_shots", "qiskit_basic")
         row["ratio_shots_vs_qiskit_aer"] = ratio("qjax_shots", "qiskit_aer")
@@ -263,7 +241,7 @@ def main(argv=None) -> dict:
             cells.append(f"{fmt_rate(r['circuits_per_s'] if r else None) + star:>18}")
         print(f"{batch:>7} " + " ".join(cells)
               + f" {fmt_ratio(row['ratio_exact_vs_pennylane']):>15}"
-              f" {fmt_ratio(row['ratio_exact_poly_vs_pennylane']):>14}"
+              f" {fmt_ratio(row['ratio_exact_vs_xla_trig']):>14}"
               f" {fmt_ratio(row['ratio_shots_vs_qiskit_basic']):>18}"
               f" {fmt_ratio(row['ratio_shots_vs_qiskit_aer']):>10}", flush=True)
 
