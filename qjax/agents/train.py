@@ -19,8 +19,8 @@ Per episode (paper, Algorithm 1):
 
 Randomness: ``jax.random.key(seed)`` splits into (actor init, critic init, episodes); episode
 ``e`` uses ``fold_in(episodes_key, e)`` split into (reset, action sampling, actor PQC shots,
-critic PQC shots, actor parameter-shift shots); step ``t`` folds ``t`` into the first
-three, and update block ``b`` (50 steps) folds ``b`` into the last two. With finite shots
+critic PQC shots, actor parameter-shift shots); step ``t`` folds ``t`` into the action
+and actor-PQC keys, and update block ``b`` (50 steps) folds ``b`` into the last two. With finite shots
 the update takes log π from the rollout's stored estimates ``z_t`` (those of the actions
 actually taken, bit for bit: the forward circuit runs once, as on hardware), and the
 gradient's parameter-shift circuits draw their own fresh shots
