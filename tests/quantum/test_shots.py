@@ -85,6 +85,18 @@ def test_parameter_shift_exact_equals_autodiff():
         jax.grad(lambda t: q.expval(beta, t).sum())(th), rtol=1e-5, atol=1e-6)
 
 
+def assert_parameter_shift_moments(grads, beta, theta, shots):
+    """Sample mean = exact d<Z>/dtheta within 5 standard errors; sample variance =
+    [(1-f+^2) + (1-f-^2)] / (4N) within 10 % (~5 sigma for 20k samples)."""
+    m = len(grads)
+    exact = float(jax.grad(lambda t: q.expval(beta, t))(theta))
+    fp = float(q.expval(beta, theta + math.pi / 2))
+    fm = float(q.expval(beta, theta - math.pi / 2))
+    var = ((1 - fp**2) + (1 - fm**2)) / (4 * shots)
+    assert abs(grads.mean() - exact) < 5 * math.sqrt(var / m)
+    assert abs(grads.var() - var) < 0.1 * var
+
+
 @pytest.mark.parametrize("shots", [64, 1024])
 def test_shot_parameter_shift_unbiased(shots):
     """grad of the N-shot PQC is (f(t+pi/2) - f(t-pi/2))/2 with fresh shots per term:
@@ -95,12 +107,7 @@ def test_shot_parameter_shift_unbiased(shots):
     keys = jax.random.split(jax.random.key(10 + shots), m)
     grads = np.asarray(jax.vmap(jax.grad(lambda t, k: q.shot_expval(k, beta, t, shots)))(
         jnp.broadcast_to(theta, (m,)), keys), dtype=np.float64)
-    exact = float(jax.grad(lambda t: q.expval(beta, t))(theta))
-    fp = float(q.expval(beta, theta + math.pi / 2))
-    fm = float(q.expval(beta, theta - math.pi / 2))
-    var = ((1 - fp**2) + (1 - fm**2)) / (4 * shots)
-    assert abs(grads.mean() - exact) < 5 * math.sqrt(var / m)
-    assert abs(grads.var() - var) < 0.1 * var  # ~ 5 sigma of a 20k-sample variance
+    assert_parameter_shift_moments(grads, beta, theta, shots)
     # the gradient is a difference of two shot estimates: on the grid of 1/N steps
     np.testing.assert_allclose(grads * shots, np.round(grads * shots), atol=1e-3)
     # the beta gradient is parameter shift too (unbiased)
@@ -146,11 +153,6 @@ def test_observed_estimate_forward_and_gradient(shots):
     grads = np.asarray(jax.vmap(jax.grad(
         lambda t, k: q.observed_shot_expval(z, k, beta, t, shots)))(
         jnp.broadcast_to(theta, (m,)), keys), dtype=np.float64)
-    exact = float(jax.grad(lambda t: q.expval(beta, t))(theta))
-    fp = float(q.expval(beta, theta + math.pi / 2))
-    fm = float(q.expval(beta, theta - math.pi / 2))
-    var = ((1 - fp**2) + (1 - fm**2)) / (4 * shots)
-    assert abs(grads.mean() - exact) < 5 * math.sqrt(var / m)
-    assert abs(grads.var() - var) < 0.1 * var
+    assert_parameter_shift_moments(grads, beta, theta, shots)
     with pytest.raises(ValueError, match="shape"):
         q.observed_shot_expval(jnp.zeros(3), jax.random.key(0), beta, theta, shots)
