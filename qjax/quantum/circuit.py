@@ -55,6 +55,7 @@ def check_beta(beta: jax.Array) -> jax.Array:
     return beta
 
 
+@jax.jit  # one compiled program per shape when called eagerly (inlined under jit)
 def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(sin x, cos x)`` elementwise.
 

@@ -80,12 +80,13 @@ def _btrs_round(u, v, n, q):
 def _btrs(key, u, n, q, use):
     """BTRS for the lanes where ``use`` (``n q >= 10``), given ``2 ROUNDS`` proposal
     uniforms ``u[2 i], u[2 i + 1]`` per lane; other lanes: any value, ignored."""
-    k = jnp.zeros_like(q)
-    accepted = ~use
-    for i in reversed(range(ROUNDS)):  # elementwise "first accepted round wins"
-        k_i, acc_i = _btrs_round(u[2 * i], u[2 * i + 1], n, q)
-        k = jnp.where(acc_i, k_i, k)
-        accepted = accepted | acc_i
+    # all rounds as one leading axis (a graph ROUNDS times smaller to compile than an
+    # unrolled loop); the first accepted round wins, picked by a one-hot sum (no gather)
+    ks, acc = _btrs_round(u[0:2 * ROUNDS:2], u[1:2 * ROUNDS:2], n, q)
+    rounds = jnp.arange(ROUNDS).reshape((ROUNDS,) + (1,) * q.ndim)
+    first = jnp.argmax(acc, axis=0)
+    k = jnp.sum(jnp.where(rounds == first, ks, 0.0), axis=0)
+    accepted = jnp.any(acc, axis=0) | ~use
 
     def more(carry):  # (the cap only guards against a bug: 0.25**1000 = 0)
         return jnp.any(~carry[1]) & (carry[2] < 1000)
@@ -128,6 +129,7 @@ def _inversion(u, n, q, use):
     return k
 
 
+@jax.jit  # one compiled program per shape when called eagerly (inlined under jit)
 def binomial(key: jax.Array, n, p) -> jax.Array:
     """Draw ``Binomial(n, p)`` counts, elementwise (float array of ``p``'s shape and dtype).
 
