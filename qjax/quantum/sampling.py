@@ -25,6 +25,8 @@ Tests: ``tests/quantum/test_sampling.py`` (chi-square against the exact pmf of
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -77,15 +79,15 @@ def _btrs_round(u, v, n, q):
     return k, squeeze | (~outside & (log_v <= bound))
 
 
-def _btrs(key, u, n, q, use):
-    """BTRS for the lanes where ``use`` (``n q >= 10``), given ``2 ROUNDS`` proposal
+def _btrs(key, u, rounds, n, q, use):
+    """BTRS for the lanes where ``use`` (``n q >= 10``), given ``2 rounds`` proposal
     uniforms ``u[2 i], u[2 i + 1]`` per lane; other lanes: any value, ignored."""
     # all rounds as one leading axis (a graph ROUNDS times smaller to compile than an
     # unrolled loop); the first accepted round wins, picked by a one-hot sum (no gather)
-    ks, acc = _btrs_round(u[0:2 * ROUNDS:2], u[1:2 * ROUNDS:2], n, q)
-    rounds = jnp.arange(ROUNDS).reshape((ROUNDS,) + (1,) * q.ndim)
+    ks, acc = _btrs_round(u[0:2 * rounds:2], u[1:2 * rounds:2], n, q)
+    index = jnp.arange(rounds).reshape((rounds,) + (1,) * q.ndim)
     first = jnp.argmax(acc, axis=0)
-    k = jnp.sum(jnp.where(rounds == first, ks, 0.0), axis=0)
+    k = jnp.sum(jnp.where(index == first, ks, 0.0), axis=0)
     accepted = jnp.any(acc, axis=0) | ~use
 
     def more(carry):  # (the cap only guards against a bug: 0.25**1000 = 0)
@@ -129,14 +131,16 @@ def _inversion(u, n, q, use):
     return k
 
 
-@jax.jit  # one compiled program per shape when called eagerly (inlined under jit)
-def binomial(key: jax.Array, n, p) -> jax.Array:
+@functools.partial(jax.jit, static_argnames="rounds")  # eager calls: one program per shape
+def binomial(key: jax.Array, n, p, rounds: int = ROUNDS) -> jax.Array:
     """Draw ``Binomial(n, p)`` counts, elementwise (float array of ``p``'s shape and dtype).
 
     Args:
         key: PRNG key (one key covers the whole array; lanes are independent).
         n: trial counts, broadcastable to ``p``; non-integer values are floored.
         p: success probabilities in [0, 1].
+        rounds: BTRS proposal rounds drawn up front (:data:`ROUNDS`; any value >= 1 gives
+            the same distribution, fewer send more lanes through the ``while`` loop).
     Returns:
         counts as ``p``'s float dtype; NaN where ``p`` is NaN or ``n`` is negative or not
         finite.
@@ -152,10 +156,11 @@ def binomial(key: jax.Array, n, p) -> jax.Array:
     use_inv = n * q < 10.0
     # one draw of all the uniforms a lane normally needs (random-bit calls, not the
     # arithmetic, are what costs under vmap); the rare extra BTRS rounds fold in 1, 2, ...
-    u = jax.random.uniform(key, (2 * ROUNDS + 1,) + q.shape, q.dtype)
+    u = jax.random.uniform(key, (2 * rounds + 1,) + q.shape, q.dtype)
     # BTRS lanes see (n, q) = (1e4, 0.5) where inversion is used, so the constants are finite
-    k_b = _btrs(key, u, jnp.where(use_inv, 1e4, n), jnp.where(use_inv, 0.5, q), ~use_inv)
-    k_i = _inversion(u[2 * ROUNDS], n, jnp.where(use_inv, q, 0.0), use_inv)
+    k_b = _btrs(key, u, rounds, jnp.where(use_inv, 1e4, n), jnp.where(use_inv, 0.5, q),
+                ~use_inv)
+    k_i = _inversion(u[2 * rounds], n, jnp.where(use_inv, q, 0.0), use_inv)
     k = jnp.where(use_inv, k_i, k_b)
     k = jnp.where(flip, n - k, k)
     return jnp.where(invalid, jnp.nan, k)

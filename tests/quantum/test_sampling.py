@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from scipy.stats import binom
 
-from qjax.quantum import sampling as binomial_module
 from qjax.quantum.sampling import binomial
 
 DRAWS = 200_000
@@ -54,13 +53,16 @@ def test_vmap_per_lane_keys():
     assert abs(chi_square_z(np.asarray(k), n, p)) < 5
 
 
-def test_fallback_rounds_are_exact(monkeypatch):
+def test_fallback_rounds_are_exact():
     """With one proposal round up front, ~20 % of the lanes need the while loop's extra
     rounds: the distribution is still exact."""
-    monkeypatch.setattr(binomial_module, "ROUNDS", 1)
+    p6 = jnp.full((DRAWS,), 0.5, jnp.float32)
+    k6 = np.asarray(binomial(jax.random.key(2), 1024, p6))
     for n, p in [(1024, 0.5), (300, 0.06)]:
-        k = jax.jit(binomial)(jax.random.key(2), n, jnp.full((DRAWS,), p, jnp.float32))
+        k = binomial(jax.random.key(2), n, jnp.full((DRAWS,), p, jnp.float32), rounds=1)
         assert abs(chi_square_z(np.asarray(k), n, p)) < 5
+        if n == 1024:  # the one-round program really ran: other draws for many lanes
+            assert 0.05 < np.mean(np.asarray(k) != k6) < 0.99
 
 
 def test_array_n_and_edges():
