@@ -7,9 +7,10 @@ with ``beta = arctan(x_dot, phi, phi_dot)`` (Ngo, Mehtola et al., §2.3; after H
     <Z> = sin(theta) (cos b1 cos b2 sin b3 + sin b1 cos b3) - cos(theta) cos b1 sin b2
 
 is what :func:`expval` evaluates (in float32 with :func:`sincos`, a range-reduced
-polynomial that XLA vectorises on CPU, where its ``sin``/``cos`` do not); :func:`circuit_unitary`, :func:`statevector` and
-:func:`density_matrix` multiply the gate matrices and are the general path it is tested
-against (and that the noise model builds on).
+polynomial that XLA vectorises on CPU, where its ``sin``/``cos`` do not);
+:func:`circuit_unitary`, :func:`statevector` and :func:`density_matrix` multiply the gate
+matrices and are the general path it is tested against (and that the noise model builds
+on).
 """
 
 from __future__ import annotations
@@ -60,8 +61,9 @@ def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(sin x, cos x)`` elementwise.
 
     float32: one reduction ``x = k pi + r`` (``|r| <= pi/2``) and Horner polynomials in
-    ``r`` (multiplies and adds only), 3-4x faster than XLA's ``sin`` plus ``cos`` on CPU;
-    absolute error <= 2e-7 for ``|x| <= 1e5`` (XLA's: 3e-8; ``tests/quantum/test_circuit.py``
+    ``r`` (multiplies and adds only): 2-4x faster than XLA's ``sin`` plus ``cos`` on CPU
+    from ~1e4 elements, but slower on small arrays (a fixed ~30 us per call measured here,
+    benchmarks/README.md); absolute error <= 2e-7 for ``|x| <= 1e5`` (XLA's: 3e-8; ``tests/quantum/test_circuit.py``
     checks it against float64 NumPy). Other dtypes: ``jnp.sin``, ``jnp.cos``.
     """
     x = jnp.asarray(x)

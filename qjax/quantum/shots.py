@@ -164,14 +164,19 @@ def shot_expval(key: jax.Array, beta: jax.Array, theta: jax.Array, shots, noise=
     Returns:
         The estimate, shape ``broadcast(beta.shape[:-1], theta.shape)``.
     """
+    beta_b, theta, theta_b, shots = _circuit_batch(beta, theta, shots)
+    return _shot_expval_bcast(key, beta_b, theta, theta_b, shots, noise, mitigate)
+
+
+def _circuit_batch(beta, theta, shots):
+    """Checked inputs broadcast to the circuit batch: ``(beta_b, theta, theta_b, shots)``
+    with ``beta_b`` of shape ``batch + (3,)``, ``theta_b`` of shape ``batch``."""
     check_shots(shots)
     beta = check_beta(beta)
     theta = jnp.asarray(theta, beta.dtype)
     out_shape = jnp.broadcast_shapes(beta.shape[:-1], theta.shape)
-    beta_b = jnp.broadcast_to(beta, out_shape + (3,))
-    theta_b = jnp.broadcast_to(theta, out_shape)
-    shots = jnp.asarray(shots, beta.dtype)
-    return _shot_expval_bcast(key, beta_b, theta, theta_b, shots, noise, mitigate)
+    return (jnp.broadcast_to(beta, out_shape + (3,)), theta,
+            jnp.broadcast_to(theta, out_shape), jnp.asarray(shots, beta.dtype))
 
 
 def _shot_expval_bcast(key, beta_b, theta, theta_b, shots, noise, mitigate):
@@ -213,17 +218,11 @@ def observed_shot_expval(z: jax.Array, key: jax.Array, beta: jax.Array, theta: j
         key: PRNG key of the shifted circuits (use a fresh one per gradient).
         beta, theta, shots, noise, mitigate: as for :func:`shot_expval`.
     """
-    check_shots(shots)
-    beta = check_beta(beta)
-    theta = jnp.asarray(theta, beta.dtype)
-    out_shape = jnp.broadcast_shapes(beta.shape[:-1], theta.shape)
-    z = jnp.asarray(z, beta.dtype)
-    if z.shape != out_shape:
-        raise ValueError(f"z has shape {z.shape}, the circuit batch is {out_shape}")
-    beta_b = jnp.broadcast_to(beta, out_shape + (3,))
-    theta_b = jnp.broadcast_to(theta, out_shape)
-    return _observed(jax.lax.stop_gradient(z), key, beta_b, theta_b,
-                     jnp.asarray(shots, beta.dtype), noise, mitigate)
+    beta_b, _, theta_b, shots = _circuit_batch(beta, theta, shots)
+    z = jnp.asarray(z, beta_b.dtype)
+    if z.shape != theta_b.shape:
+        raise ValueError(f"z has shape {z.shape}, the circuit batch is {theta_b.shape}")
+    return _observed(jax.lax.stop_gradient(z), key, beta_b, theta_b, shots, noise, mitigate)
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(2, 3))
