@@ -1,52 +1,113 @@
-"""Argument types the experiment CLIs share: refuse bad input at parse time, clearly."""
+"""Argument types and flags the experiment CLIs share: bad input refused at parse time.
+
+Every type is a thin wrapper over :mod:`qjax.validate`, so a flag and the library field it
+feeds refuse the same values with the same limit::
+
+    p.add_argument("--episodes", type=_cli.positive_int("--episodes", hi=INT32_MAX))
+"""
 
 from __future__ import annotations
 
 import argparse
-import math
 
-__all__ = ["positive_float", "positive_int", "seeds"]
+from qjax import validate
+
+__all__ = ["add_shard_flags", "arg", "mesh_from_args", "number", "positive_float",
+           "positive_int", "seeds"]
 
 
-def seeds(text: str) -> list[int]:
-    """``N`` (seeds 0..N-1) or a comma list of distinct seeds >= 0."""
-    try:
-        if "," in text:
-            out = [int(s) for s in text.split(",") if s.strip()]
-            if not out or any(s < 0 for s in out) or len(set(out)) != len(out):
-                raise ValueError
-            return out
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--seeds takes a count N > 0 (seeds 0..N-1) or a comma list of distinct seeds "
-            f">= 0, got {text!r}") from None
-    if n <= 0:
-        raise argparse.ArgumentTypeError(f"--seeds must be > 0, got {n}")
+def arg(check, name: str, **limits):
+    """An argparse ``type=`` from a :mod:`qjax.validate` text parser.
+
+    The ``ValueError`` becomes ``argparse.ArgumentTypeError`` (argparse then prints
+    ``error: argument NAME: ...`` and exits 2), with the flag name not repeated.
+    """
+    def parse(text):
+        try:
+            return check(text, name, **limits)
+        except ValueError as e:
+            msg = str(e)
+            raise argparse.ArgumentTypeError(msg[len(name) + 1:] if msg.startswith(name + " ")
+                                             else msg) from None
+    parse.__name__ = name.lstrip("-").replace("-", "_")
+    return parse
+
+
+def positive_int(name: str, *, hi: int | None = None):
+    """A flag that takes an integer in ``[1, hi]``."""
+    return arg(validate.parse_int, name, lo=1, hi=hi)
+
+
+def positive_float(name: str, *, hi: float | None = None):
+    """A flag that takes a finite number in ``(0, hi]``."""
+    return arg(validate.parse_float, name, lo=0.0, hi=hi, lo_open=True)
+
+
+def number(name: str, **limits):
+    """A flag that takes a finite number within ``limits`` (:func:`qjax.validate.number`)."""
+    return arg(validate.parse_float, name, **limits)
+
+
+def _parse_seeds(text: str, name: str) -> list[int]:
+    text = str(text).strip()
+    if "," in text:
+        parts = [s for s in text.split(",") if s.strip()]
+        values = [validate.parse_int(s, f"{name} entry", lo=0, hi=validate.SEED_MAX)
+                  for s in parts]
+        return validate.seed_list(values, name=name)
+    n = validate.parse_int(text, f"{name} count", lo=1, hi=MAX_SEED_COUNT)
     return list(range(n))
 
 
-def positive_int(name: str):
-    """A parser for a flag that takes an integer > 0."""
-    def parse(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if v <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {v}")
-        return v
-    return parse
+#: Largest ``--seeds N``: every agent holds at least its parameters, optimizer state and
+#: returns row (kilobytes), so 2**24 agents already exceed any single host's memory; the
+#: commands estimate the memory of smaller counts and refuse what does not fit.
+MAX_SEED_COUNT = 2**24
+
+#: ``--seeds``: ``N`` (seeds 0..N-1) or a comma list of distinct seeds in [0, 2**32 - 1].
+seeds = arg(_parse_seeds, "--seeds")
 
 
-def positive_float(name: str):
-    """A parser for a flag that takes a finite number > 0."""
-    def parse(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(v) or v <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {v}")
-        return v
-    return parse
+# ------------------------------------------------------------------------- sharding flags
+
+def add_shard_flags(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add ``--shard [N]`` (and the multi-process flags) to an experiment CLI.
+
+    ``--shard`` alone shards the seed axis over all local devices, ``--shard N`` over N;
+    without it nothing changes (one device, the default). ``--coordinator HOST:PORT
+    --num-processes P --process-id I`` join a ``jax.distributed`` job first
+    (``docs/distributed.md``).
+    """
+    g = parser.add_argument_group("sharding (docs/distributed.md)")
+    g.add_argument("--shard", nargs="?", type=arg(validate.parse_int, "--shard", lo=0),
+                   const=0, default=None, metavar="N",
+                   help="shard the seed axis over N devices (no N: all local devices)")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="jax.distributed coordinator (process 0's address); enables "
+                        "multi-process runs")
+    g.add_argument("--num-processes", type=positive_int("--num-processes"), default=None)
+    g.add_argument("--process-id", type=arg(validate.parse_int, "--process-id", lo=0),
+                   default=None)
+    return parser
+
+
+def mesh_from_args(args: argparse.Namespace):
+    """The seed mesh ``--shard`` asked for, or ``None`` (unsharded default).
+
+    Joins the ``jax.distributed`` job first if ``--coordinator`` was given (so call this
+    before any other JAX work), and refuses ``--shard N`` beyond the devices JAX sees
+    (``ValueError``).
+    """
+    from qjax import parallel
+
+    if getattr(args, "coordinator", None):
+        if args.process_id is not None and args.num_processes is not None \
+                and args.process_id >= args.num_processes:
+            raise ValueError(f"--process-id must be < --num-processes ({args.num_processes}), "
+                             f"got {args.process_id}")
+        parallel.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    shard = getattr(args, "shard", None)
+    if shard is None:
+        return None
+    return parallel.seed_mesh(None if shard == 0 else shard, local=True)
+

@@ -30,6 +30,8 @@ from qjax import parallel
 from qjax.agents import CheckpointError, TrainConfig, check_run_dir, train, train_batch
 from qjax.env import paper_frequency
 from qjax.models import MODEL_NAMES
+from qjax.quantum.sampling import MAX_N
+from qjax.validate import INT32_MAX
 
 #: The paper's Figure 5b (50 seeds, 50 Hz): mean ± std episodes to solve.
 PAPER = {
@@ -218,13 +220,14 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="N (seeds 0..N-1) or a comma list (default 50)")
     p.add_argument("--models", type=_models, default=list(MODEL_NAMES),
                    help=f"comma list of {', '.join(MODEL_NAMES)} (default all)")
-    p.add_argument("--episodes", type=_cli.positive_int("--episodes"), default=1500,
+    p.add_argument("--episodes", type=_cli.positive_int("--episodes", hi=INT32_MAX),
+                   default=1500,
                    help="episode cap (default 1500)")
     p.add_argument("--frequency", type=_cli.positive_float("--frequency"), default=50.0,
                    help="control frequency in Hz (default 50; 33 means 100/3)")
     p.add_argument("--episode-seconds", type=_cli.positive_float("--episode-seconds"),
                    default=10.0, help="simulated seconds per episode (default 10)")
-    p.add_argument("--shots", type=_cli.positive_int("--shots"), default=1024,
+    p.add_argument("--shots", type=_cli.positive_int("--shots", hi=MAX_N), default=1024,
                    help="shots per circuit for hybrid_ps (default 1024)")
     p.add_argument("--actor-lr", type=_cli.positive_float("--actor-lr"), default=None,
                    help="override the tuned actor learning rate (all models)")
@@ -239,7 +242,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--tune", action="store_true",
                    help="run the hyperparameter procedure instead (writes tuning.json)")
-    parallel.add_shard_flags(p)
+    _cli.add_shard_flags(p)
     return p.parse_args(argv)
 
 
@@ -438,7 +441,7 @@ def main(argv=None) -> int:
         tune(args)
         return 0
     try:
-        mesh = parallel.mesh_from_args(args)  # joins a jax.distributed job first, if asked
+        mesh = _cli.mesh_from_args(args)  # joins a jax.distributed job first, if asked
         configs = {m: make_config(m, args) for m in args.models}
         # refuse a different run before any training (a sharded run records its padded seeds)
         dir_seeds = (parallel.pad_seeds(args.seeds, mesh.devices.size)[0]

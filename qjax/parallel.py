@@ -34,7 +34,6 @@ in JAX 0.10). See ``docs/distributed.md``.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 from collections.abc import Callable, Sequence
@@ -46,10 +45,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 __all__ = [
     "SEED_AXIS",
-    "add_shard_flags",
     "gather",
     "initialize_distributed",
-    "mesh_from_args",
     "pad_batch",
     "pad_seeds",
     "padded_length",
@@ -331,38 +328,3 @@ def initialize_distributed(coordinator_address: str | None = None,
     jax.distributed.initialize(coordinator_address=coordinator_address,
                                num_processes=num_processes, process_id=process_id,
                                initialization_timeout=initialization_timeout)
-
-
-# ------------------------------------------------------------------------- CLI flags
-def add_shard_flags(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add ``--shard [N]`` (and the multi-process flags) to an experiment CLI.
-
-    ``--shard`` alone shards the seed axis over all local devices, ``--shard N`` over N;
-    without it nothing changes (one device, the default). ``--coordinator HOST:PORT
-    --num-processes P --process-id I`` join a ``jax.distributed`` job first.
-    """
-    g = parser.add_argument_group("sharding (docs/distributed.md)")
-    g.add_argument("--shard", nargs="?", type=int, const=0, default=None, metavar="N",
-                   help="shard the seed axis over N devices (no N: all local devices)")
-    g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
-                   help="jax.distributed coordinator (process 0's address); enables "
-                        "multi-process runs")
-    g.add_argument("--num-processes", type=int, default=None)
-    g.add_argument("--process-id", type=int, default=None)
-    return parser
-
-
-def mesh_from_args(args: argparse.Namespace) -> Mesh | None:
-    """The seed mesh that ``--shard`` asked for, or ``None`` (unsharded default).
-
-    Joins the ``jax.distributed`` job first if ``--coordinator`` was given (so call this
-    before any other JAX work), and refuses ``--shard N`` beyond the devices JAX sees.
-    """
-    if getattr(args, "coordinator", None):
-        initialize_distributed(args.coordinator, args.num_processes, args.process_id)
-    shard = getattr(args, "shard", None)
-    if shard is None:
-        return None
-    if shard < 0:
-        raise ValueError(f"--shard takes a positive device count, got {shard}")
-    return seed_mesh(None if shard == 0 else shard, local=True)

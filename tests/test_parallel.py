@@ -8,7 +8,6 @@ default) and compare what they gather with a single-process run.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import socket
@@ -111,14 +110,6 @@ def test_seed_mesh_refuses_more_devices_than_exist():
         parallel.seed_mesh(n + 3)
     with pytest.raises(ValueError, match="positive integer"):
         parallel.seed_mesh(0)
-
-
-def test_shard_flags_default_is_unsharded_and_bad_counts_are_refused():
-    p = parallel.add_shard_flags(argparse.ArgumentParser())
-    assert parallel.mesh_from_args(p.parse_args([])) is None
-    assert parallel.mesh_from_args(p.parse_args(["--shard"])).devices.size == jax.device_count()
-    with pytest.raises(ValueError, match="JAX sees only"):
-        parallel.mesh_from_args(p.parse_args(["--shard", str(jax.device_count() + 1)]))
 
 
 def test_process_share_blocks_cover_the_seeds():

@@ -3,27 +3,37 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 from typing import Any
 
+from qjax import validate
 from qjax.env import CartPoleParams
 from qjax.models import MODEL_NAMES, PQCConfig, make_models
+from qjax.quantum.sampling import MAX_N
 
 __all__ = ["TrainConfig"]
+
+
+def _noise_classes() -> dict[str, type]:
+    """The noise profiles a stored config may name: qjax's own, by their stored names.
+
+    A config is data a colleague shares; its ``"class"`` string is looked up here and never
+    imported, so a crafted file cannot make loading it run code.
+    """
+    from qjax.quantum.noise import NoiseProfile
+
+    return {"qjax.quantum.noise:NoiseProfile": NoiseProfile}
 
 
 def _noise_to_json(noise: Any) -> Any:
     if noise is None:
         return None
-    if hasattr(noise, "to_dict"):
-        fields = noise.to_dict()
-    elif dataclasses.is_dataclass(noise):
-        fields = {f.name: getattr(noise, f.name) for f in dataclasses.fields(noise)}
-    else:
-        raise ValueError(f"cannot serialise noise profile of type {type(noise).__name__}")
     cls = type(noise)
-    return {"class": f"{cls.__module__}:{cls.__qualname__}", "fields": _jsonable(fields)}
+    name = f"{cls.__module__}:{cls.__qualname__}"
+    if _noise_classes().get(name) is not cls:
+        raise ValueError(f"cannot serialise noise profile of type {cls.__name__}; "
+                         f"known: {', '.join(_noise_classes())}")
+    return {"class": name, "fields": _jsonable(noise.to_dict())}
 
 
 def _jsonable(x: Any) -> Any:
@@ -37,15 +47,29 @@ def _jsonable(x: Any) -> Any:
 
 
 def _noise_from_json(d: Any) -> Any:
+    """Rebuild a stored noise profile as data: a known class, exactly its fields, numbers."""
     if d is None:
         return None
-    module, qualname = d["class"].split(":")
-    obj: Any = importlib.import_module(module)
-    for part in qualname.split("."):
-        obj = getattr(obj, part)
-    if hasattr(obj, "from_dict"):
-        return obj.from_dict(d["fields"])
-    return obj(**d["fields"])
+    if not isinstance(d, dict) or set(d) != {"class", "fields"}:
+        raise ValueError("noise must be null or {\"class\": ..., \"fields\": {...}}, got "
+                         f"{str(d)[:80]}")
+    classes = _noise_classes()
+    cls = classes.get(d["class"]) if isinstance(d["class"], str) else None
+    if cls is None:
+        raise ValueError(f"noise class {str(d['class'])[:80]!r} is not one of qjax's noise "
+                         f"profiles ({', '.join(classes)}); refusing to load it")
+    fields = d["fields"]
+    want = {f.name for f in dataclasses.fields(cls)}
+    if not isinstance(fields, dict) or set(fields) != want:
+        got = sorted(fields) if isinstance(fields, dict) else type(fields).__name__
+        raise ValueError(f"noise fields must be exactly {sorted(want)}, got {got}")
+    values = {}
+    for k, v in fields.items():
+        # T1 and T2 may be infinite (no relaxation); the profile checks the physics
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
+            raise ValueError(f"noise field {k} must be a number, got {str(v)[:40]!r}")
+        values[k] = float(v)
+    return cls(**values)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -92,26 +116,20 @@ class TrainConfig:
         if self.model not in MODEL_NAMES:
             raise ValueError(f"unknown model {self.model!r}; valid models: "
                              f"{', '.join(MODEL_NAMES)}")
-        for name in ("episodes", "shots", "solve_window"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        for name in ("episodes", "solve_window"):
+            object.__setattr__(self, name, validate.positive_int(getattr(self, name), name,
+                                                                 hi=validate.INT32_MAX))
+        object.__setattr__(self, "shots", validate.positive_int(self.shots, "shots",
+                                                                hi=MAX_N))
         for name in ("frequency_hz", "episode_seconds", "actor_lr", "critic_lr", "huber_delta"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                    or v <= 0:
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-            object.__setattr__(self, name, float(v))
-        for name in ("gamma", "adam_b1", "adam_b2"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {v!r}")
-            object.__setattr__(self, name, float(v))
+            object.__setattr__(self, name, validate.positive_float(getattr(self, name), name))
+        object.__setattr__(self, "gamma", validate.in_range(self.gamma, "gamma", 0.0, 1.0))
         for name in ("adam_b1", "adam_b2"):
-            if getattr(self, name) >= 1.0:
-                raise ValueError(f"{name} must be < 1, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, validate.in_range(getattr(self, name), name, 0.0,
+                                                             1.0, hi_open=True))
         if not isinstance(self.normalize_returns, bool):
             raise TypeError(f"normalize_returns must be a bool, got {self.normalize_returns!r}")
+        validate.boolean(self.mitigate, "mitigate")
         if self.mitigate and self.noise is None:
             raise ValueError("mitigate=True needs a noise profile")
         if self.model == "classical" and self.noise is not None:

@@ -53,6 +53,7 @@ import optax
 from flax import struct
 from jax import lax
 
+from qjax import validate
 from qjax.agents.config import TrainConfig
 from qjax.agents.losses import discounted_returns, huber, normalize_over_valid
 from qjax.env import reset, step
@@ -147,18 +148,9 @@ def seed_key(seed: int) -> jax.Array:
 
 
 def validate_seeds(seeds: Sequence[int]) -> list[int]:
-    """Refuse empty, non-integer, negative or duplicated seeds."""
-    seeds = list(seeds)
-    if not seeds:
-        raise ValueError("need at least one seed")
-    out = []
-    for s in seeds:
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise ValueError(f"seeds must be non-negative integers, got {s!r}")
-        out.append(int(s))
-    if len(set(out)) != len(out):
-        raise ValueError(f"seeds must be distinct, got {out}")
-    return out
+    """Refuse empty, non-integer, duplicated seeds and seeds outside ``[0, 2**32 - 1]``
+    (the range ``jax.random.key`` maps one-to-one)."""
+    return validate.seed_list(seeds)
 
 
 #: Time-block length of the update: blocks past the batch's longest episode are skipped.
@@ -669,10 +661,7 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
     configs = list(configs)
     if not configs or len(configs) != len(seeds):
         raise ValueError("need one config per seed (and at least one)")
-    for s in seeds:
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise ValueError(f"seeds must be non-negative integers, got {s!r}")
-    seeds = [int(s) for s in seeds]
+    seeds = validate.seed_list(seeds, distinct=False)
     static = _static_part(configs[0])
     for c in configs[1:]:
         if _static_part(c) != static or c.episodes != configs[0].episodes:

@@ -30,14 +30,18 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 from jax.extend.random import threefry_2x32
 
-__all__ = ["ROUNDS", "binomial", "binomial_uniforms", "uniform01"]
+__all__ = ["MAX_N", "ROUNDS", "binomial", "binomial_uniforms", "uniform01"]
 
 #: BTRS proposal rounds drawn in one vectorised pass (acceptance is 0.75-0.87 per round
 #: for ``n q >= 10``, so 1e-5 to 2e-4 of the lanes fall through to the ``while`` loop).
 ROUNDS = 6
+#: Largest trial count whose counts float32 (the default dtype of the counts) holds exactly:
+#: every integer up to 2**24 is a float32, 2**24 + 1 is not.
+MAX_N = 2**24
 
 # Stirling-series tails log(k!) - [(k + 1/2) log(k + 1) - (k + 1) + log(2 pi)/2] for
 # k = 0..9 (the table of Hörmann's BTRS; larger k use the series).
@@ -171,10 +175,31 @@ def binomial_uniforms(key: jax.Array, shape=(), dtype=jnp.float32,
     return uniform01(key, (2 * rounds + 1,) + tuple(shape), dtype)
 
 
-@functools.partial(jax.jit, static_argnames="rounds")  # eager calls: one program per shape
+def _check_concrete(n, p) -> None:
+    """Refuse invalid ``n`` / ``p`` when they are concrete values (not JAX tracers)."""
+    if not isinstance(n, jax.core.Tracer):
+        n_arr = np.asarray(n, dtype=np.float64)
+        if np.any(~np.isfinite(n_arr)) or np.any(n_arr < 0):
+            bad = n_arr[~(np.isfinite(n_arr) & (n_arr >= 0))].ravel()[:3]
+            raise ValueError(f"binomial n must be finite and >= 0, got {bad}")
+        if np.any(n_arr > MAX_N) and np.result_type(p) != np.float64:
+            raise ValueError(f"binomial n must be <= {MAX_N} (exact float32 counts), got "
+                             f"{n_arr.max():g}")
+    if not isinstance(p, jax.core.Tracer):
+        p_arr = np.asarray(p, dtype=np.float64)
+        bad = ~((p_arr >= 0.0) & (p_arr <= 1.0))
+        if np.any(bad):
+            raise ValueError(f"binomial p must lie in [0, 1], got {p_arr[bad].ravel()[:3]}")
+
+
 def binomial(key: jax.Array, n, p, rounds: int = ROUNDS,
              uniforms: jax.Array | None = None) -> jax.Array:
     """Draw ``Binomial(n, p)`` counts, elementwise (float array of ``p``'s shape and dtype).
+
+    Called with concrete values, ``n`` outside ``[0, MAX_N]`` (``MAX_N`` holds for float32
+    counts) or not finite, and ``p`` outside ``[0, 1]`` (NaN included) raise ``ValueError``
+    before any work. Under ``jit`` / ``vmap`` the values are not known when the program is
+    built, so they cannot be refused: such lanes return NaN instead (see Returns).
 
     Args:
         key: PRNG key (one key covers the whole array; lanes are independent).
@@ -186,14 +211,20 @@ def binomial(key: jax.Array, n, p, rounds: int = ROUNDS,
             (the same result as ``rounds=r``; their shape sets the rounds); ``key`` then
             only feeds the extra BTRS rounds.
     Returns:
-        counts as ``p``'s float dtype; NaN where ``p`` is NaN or ``n`` is negative or not
-        finite.
+        counts as ``p``'s float dtype; NaN where ``p`` is NaN or outside [0, 1] or ``n`` is
+        negative or not finite (traced calls only; eager calls refuse these).
     """
+    _check_concrete(n, p)
+    return _binomial(key, n, p, rounds, uniforms)
+
+
+@functools.partial(jax.jit, static_argnames="rounds")  # eager calls: one program per shape
+def _binomial(key, n, p, rounds, uniforms):
     p = jnp.asarray(p)
     if not jnp.issubdtype(p.dtype, jnp.floating):
         p = p.astype(jnp.zeros(()).dtype)
     n = jnp.floor(jnp.broadcast_to(jnp.asarray(n, p.dtype), p.shape))
-    invalid = jnp.isnan(p) | ~jnp.isfinite(n) | (n < 0)
+    invalid = ~((p >= 0.0) & (p <= 1.0)) | ~jnp.isfinite(n) | (n < 0)
     n = jnp.where(invalid, 0.0, n)
     flip = p > 0.5
     q = jnp.where(invalid, 0.0, jnp.where(flip, 1.0 - p, p))

@@ -66,10 +66,11 @@ def test_fallback_rounds_are_exact():
 
 
 def test_array_n_and_edges():
-    """Per-element n (a shot sweep), p in {0, 1} exact, NaN p gives NaN, float n floored."""
+    """Per-element n (a shot sweep), p in {0, 1} exact, float n floored; under jit (where
+    invalid values cannot be refused) NaN p and negative or infinite n give NaN."""
     n = jnp.asarray([1.0, 7.0, 1024.0, 1024.0, 5.0, 9.9, float("inf"), -3.0])
     p = jnp.asarray([0.0, 1.0, 0.0, 1.0, float("nan"), 1.0, 0.5, 0.5])
-    k = np.asarray(binomial(jax.random.key(3), n, p))
+    k = np.asarray(jax.jit(binomial)(jax.random.key(3), n, p))
     np.testing.assert_array_equal(k[:4], [0, 7, 0, 1024])
     assert k[5] == 9 and np.all(np.isnan(k[[4, 6, 7]]))
     ns = np.array([1, 7, 64, 1024])
