@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from qjax.quantum import check_shots
+from qjax.quantum.shots import check_shots
 
 __all__ = ["PQCConfig"]
 

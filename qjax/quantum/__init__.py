@@ -1,72 +1,50 @@
-"""Analytic single-qubit simulator: gates, the paper's PQC, shots, parameter shift, noise.
+"""Quantum circuits in JAX: the paper's single-qubit PQC in closed form, shots with
+parameter-shift gradients, the IQM device-noise model, PRX pulses and Qiskit export.
 
-All angles are radians (no half-turns). ``prob_one(beta, theta, noise)`` is the probability
-of reading 1: the ideal circuit for ``noise=None``, else the device model of
-:mod:`qjax.quantum.noise` (relaxation + depolarizing after each PRX gate, then readout).
+All angles are radians. The paper's circuit is ``|0> - H - Rz(b1) - Ry(b2) - Rz(b3) -
+Rx(theta) - measure Z`` with encoding angles ``beta = (b1, b2, b3)``:
+
+* :func:`expval` is its exact <Z>; :func:`prob_one` the probability of reading 1, ideal
+  (``noise=None``) or under a :class:`NoiseProfile`;
+* :func:`shot_expval` an N-shot estimate whose gradient is the N-shot parameter-shift rule,
+  :func:`observed_shot_expval` the same rule for an estimate already measured, and
+  :func:`pqc_expval` the three modes (exact, shots, noisy) the models choose between;
+  :func:`sample_counts` and :func:`estimate_from_prob_one` the sampling step itself;
+* :func:`pqc_prx_pulses` its three native PRX pulses, :func:`wrap_angle` the angle wrap, and
+  :func:`to_qiskit` / :func:`to_qiskit_prx` the Qiskit circuits.
+
+The submodules hold the rest: :mod:`~qjax.quantum.gates` (gate matrices),
+:mod:`~qjax.quantum.circuit` (statevector and density paths, ``sincos``),
+:mod:`~qjax.quantum.noise` (channels, presets, readout), :mod:`~qjax.quantum.shots`,
+:mod:`~qjax.quantum.sampling` (the exact binomial sampler), :mod:`~qjax.quantum.prx`.
 """
 
 from qjax.quantum import gates
-from qjax.quantum.circuit import (
-    check_beta,
-    circuit_unitary,
-    density_matrix,
-    expval,
-    expval_density,
-    expval_statevector,
-    prob_one_noiseless,
-    sincos,
-    statevector,
-)
-from qjax.quantum.noise import (
-    NoiseProfile,
-    apply_readout,
-    mitigate_prob_one,
-    noisy_density_matrix,
-    prob_one_before_readout,
-)
-from qjax.quantum.prx import prx_sequence, prx_sequence_jax
+from qjax.quantum.circuit import expval
+from qjax.quantum.noise import NoiseProfile, mitigate_prob_one, prob_one
+from qjax.quantum.prx import pqc_prx_pulses, wrap_angle
 from qjax.quantum.qiskit_export import to_qiskit, to_qiskit_prx
-from qjax.quantum.sampling import binomial
 from qjax.quantum.shots import (
-    check_shots,
     estimate_from_prob_one,
-    measured_expval,
     observed_shot_expval,
-    parameter_shift_expval,
     pqc_expval,
-    prob_one,
     sample_counts,
     shot_expval,
 )
 
 __all__ = [
     "NoiseProfile",
-    "apply_readout",
-    "binomial",
-    "check_beta",
-    "check_shots",
-    "circuit_unitary",
-    "density_matrix",
     "estimate_from_prob_one",
     "expval",
-    "expval_density",
-    "expval_statevector",
     "gates",
-    "measured_expval",
     "mitigate_prob_one",
-    "noisy_density_matrix",
     "observed_shot_expval",
-    "parameter_shift_expval",
     "pqc_expval",
+    "pqc_prx_pulses",
     "prob_one",
-    "prob_one_before_readout",
-    "prob_one_noiseless",
-    "prx_sequence",
-    "prx_sequence_jax",
     "sample_counts",
     "shot_expval",
-    "sincos",
-    "statevector",
     "to_qiskit",
     "to_qiskit_prx",
+    "wrap_angle",
 ]

@@ -29,7 +29,6 @@ __all__ = [
     "expval",
     "expval_density",
     "expval_statevector",
-    "prob_one_noiseless",
     "sincos",
     "statevector",
 ]
@@ -99,11 +98,6 @@ def expval(beta: jax.Array, theta: jax.Array) -> jax.Array:
                                                                     beta.shape[:-1])))
     return (s_t * (c[..., 0] * c[..., 1] * s[..., 2] + s[..., 0] * c[..., 2])
             - c_t * c[..., 0] * s[..., 1])
-
-
-def prob_one_noiseless(beta: jax.Array, theta: jax.Array) -> jax.Array:
-    """P(measure 1) = (1 - <Z>)/2 of the ideal circuit."""
-    return 0.5 * (1.0 - expval(beta, theta))
 
 
 def circuit_unitary(beta: jax.Array, theta: jax.Array) -> jax.Array:

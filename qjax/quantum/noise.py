@@ -39,7 +39,7 @@ import numpy as np
 from flax import struct
 
 from qjax.quantum import gates
-from qjax.quantum.circuit import check_beta, prob_one_noiseless
+from qjax.quantum.circuit import check_beta, expval
 from qjax.quantum.prx import prx_sequence_jax
 
 __all__ = [
@@ -401,22 +401,27 @@ def mitigate_prob_one(p_hat: jax.Array, noise: NoiseProfile) -> jax.Array:
     return (p - e0) / (1.0 - e0 - e1)
 
 
-def prob_one(beta: jax.Array, theta: jax.Array, noise: NoiseProfile) -> jax.Array:
-    """Exact probability of *reading* 1: noisy PRX pulses, then the readout confusion.
+def prob_one(beta: jax.Array, theta: jax.Array, noise: NoiseProfile | None = None) -> jax.Array:
+    """Exact probability of *reading* 1 from the paper's PQC.
 
-    Jittable and vmappable (over the angles and over a batched :class:`NoiseProfile`).
+    ``noise=None``: the ideal circuit, ``(1 - <Z>) / 2`` with :func:`expval`. Else the
+    device model: the noisy PRX pulses (:func:`noisy_density_matrix`), then the readout
+    confusion (:func:`apply_readout`). Jittable and vmappable (over the angles and over a
+    batched :class:`NoiseProfile`).
 
     Args:
         beta: ``(..., 3)`` encoding angles b1, b2, b3 (radians).
         theta: trainable Rx angle (radians), broadcastable against ``beta[..., 0]``.
-        noise: the device profile; its leaves broadcast against the leading axes.
+        noise: the device profile (its leaves broadcast against the leading axes) or None.
     Returns:
         P(read 1), shape ``broadcast(beta.shape[:-1], theta.shape, noise leaf shapes)``.
     """
+    if noise is None:
+        return 0.5 * (1.0 - expval(beta, theta))
     return apply_readout(prob_one_before_readout(beta, theta, noise), noise)
 
 
 def prob_one_readout_only(beta: jax.Array, theta: jax.Array,
                           noise: NoiseProfile) -> jax.Array:
     """The ideal circuit followed only by ``noise``'s readout confusion (no gate noise)."""
-    return apply_readout(prob_one_noiseless(beta, theta), noise)
+    return apply_readout(prob_one(beta, theta), noise)

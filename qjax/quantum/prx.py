@@ -1,8 +1,18 @@
-"""The PQC as three native PRX pulses (the paper's Eq. in §2.6; IQM's native gate set).
+"""PRX pulses: the one decomposition of the paper's PQC into IQM's native gate, and the one
+angle wrap.
 
-``Rx(t) Rz(b3) Ry(b2) Rz(b1) H`` equals, in time order,
-``PRX(pi/2, pi/2)``, ``PRX(b2, pi/2 - b1)``, ``PRX(theta, -b1 - b3)`` followed by a final
-Z rotation that a Z measurement cannot see (virtual Z).
+``PRX(angle, phase) = exp(-i (X cos phase + Y sin phase) angle / 2)`` (Qiskit's
+``RGate(angle, phase)``, :func:`qjax.quantum.gates.prx`). The paper's circuit
+``Rx(theta) Rz(b3) Ry(b2) Rz(b1) H`` equals, in time order (its Eq. in §2.6),
+
+    PRX(pi/2, pi/2), PRX(b2, pi/2 - b1), PRX(theta, -b1 - b3)
+
+followed by ``Rz(b1 + b3)`` and a global phase, which a Z measurement cannot see (a virtual Z).
+:func:`pqc_prx_pulses` is that formula, written once for Python floats, NumPy and JAX
+arrays; :func:`prx_sequence` (validated floats) and :func:`prx_sequence_jax` (stacked
+arrays) are its two packagings. :func:`wrap_angle` maps angles to ``(-pi, pi]`` (or degrees
+to ``(-180, 180]``): a rotation by ``x`` and by ``wrap_angle(x)`` differ by a multiple of
+``2 pi``, i.e. at most a global phase of -1.
 """
 
 from __future__ import annotations
@@ -11,20 +21,85 @@ import math
 
 import numpy as np
 
-__all__ = ["prx_sequence", "prx_sequence_jax"]
+__all__ = ["pqc_prx_pulses", "prx_sequence", "prx_sequence_jax", "wrap_angle"]
+
+HALF_PI = math.pi / 2
+
+
+def pqc_prx_pulses(b1, b2, b3, theta):
+    """The paper's PQC as three PRX pulses ``((angle, phase), ...)``, time order, radians.
+
+    The one place the decomposition is written. Elementwise: the arguments may be Python
+    floats, NumPy arrays or JAX arrays (traceable) that broadcast together; the constant
+    entries are the Python float ``pi/2``.
+
+    Args:
+        b1, b2, b3: the encoding angles (radians).
+        theta: the trainable Rx angle (radians).
+    Returns:
+        ``((pi/2, pi/2), (b2, pi/2 - b1), (theta, -b1 - b3))``.
+    """
+    return ((HALF_PI, HALF_PI), (b2, HALF_PI - b1), (theta, -b1 - b3))
+
+
+def wrap_angle(x, half: float = math.pi):
+    """Wrap to ``(-half, half]``: radians by default, degrees with ``half=180``.
+
+    Computed as ``half - fmod(half - x, 2 half)`` (``fmod`` is exact) with one correction
+    of ``2 half`` when that lands outside the interval. A Python float (or int) gives a
+    Python float by ``math.fmod`` (fast enough for a per-step loop); a JAX array a JAX
+    array (traceable); anything else a NumPy array (float for 0-d input).
+
+    Args:
+        x: angle(s), any real values; non-finite values give NaN.
+        half: half the period (``pi`` for radians, ``180`` for degrees).
+    """
+    period = 2.0 * half
+    if isinstance(x, (int, float)) and not isinstance(x, bool):
+        if not math.isfinite(x):
+            return math.nan
+        y = half - math.fmod(half - x, period)
+        if y <= -half:
+            y += period
+        elif y > half:
+            y -= period
+        return y
+    xp = _namespace(x)
+    x = xp.asarray(x, dtype=float) if xp is np else xp.asarray(x)
+    y = half - xp.fmod(half - x, period)
+    y = xp.where(y > half, y - period, y)
+    y = xp.where(y <= -half, y + period, y)
+    return float(y) if xp is np and y.ndim == 0 else y
+
+
+def _namespace(x):
+    try:
+        import jax
+
+        if isinstance(x, jax.Array):
+            import jax.numpy as jnp
+
+            return jnp
+    except ImportError:  # pragma: no cover - jax is a core dependency
+        pass
+    return np
 
 
 def prx_sequence_jax(beta, theta):
-    """Traceable version: ``(angles (..., 3), phases (..., 3))`` in time order (radians)."""
+    """:func:`pqc_prx_pulses` stacked: ``(angles (..., 3), phases (..., 3))`` (traceable).
+
+    Args:
+        beta: ``(..., 3)`` encoding angles (radians); theta: broadcastable against
+            ``beta[..., 0]`` (radians).
+    """
     import jax.numpy as jnp
 
     beta = jnp.asarray(beta)
     theta = jnp.broadcast_to(jnp.asarray(theta, beta.dtype), beta.shape[:-1])
-    b1, b2, b3 = beta[..., 0], beta[..., 1], beta[..., 2]
-    half_pi = jnp.full_like(b1, math.pi / 2)
-    angles = jnp.stack([half_pi, b2, theta], -1)
-    phases = jnp.stack([half_pi, math.pi / 2 - b1, -b1 - b3], -1)
-    return angles, phases
+    pulses = pqc_prx_pulses(beta[..., 0], beta[..., 1], beta[..., 2], theta)
+    full = [[jnp.broadcast_to(jnp.asarray(v, beta.dtype), theta.shape) for v in p]
+            for p in pulses]
+    return (jnp.stack([p[0] for p in full], -1), jnp.stack([p[1] for p in full], -1))
 
 
 def prx_sequence(beta, theta) -> list[tuple[float, float]]:
@@ -34,6 +109,8 @@ def prx_sequence(beta, theta) -> list[tuple[float, float]]:
         beta: ``(3,)`` encoding angles b1, b2, b3; theta: the trainable angle.
     Returns:
         ``[(pi/2, pi/2), (b2, pi/2 - b1), (theta, -b1 - b3)]`` as Python floats.
+    Raises:
+        ValueError: ``beta`` not of shape ``(3,)``, or a non-finite angle.
     """
     beta = np.asarray(beta, dtype=float)
     if beta.shape != (3,):
@@ -42,4 +119,4 @@ def prx_sequence(beta, theta) -> list[tuple[float, float]]:
     if not (np.all(np.isfinite(beta)) and math.isfinite(theta)):
         raise ValueError(f"angles must be finite, got beta={beta.tolist()}, theta={theta}")
     b1, b2, b3 = (float(v) for v in beta)
-    return [(math.pi / 2, math.pi / 2), (b2, math.pi / 2 - b1), (theta, -b1 - b3)]
+    return [(float(a), float(p)) for a, p in pqc_prx_pulses(b1, b2, b3, theta)]

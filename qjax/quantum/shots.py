@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from qjax.quantum.circuit import check_beta, expval
+from qjax.quantum.noise import mitigate_prob_one, prob_one
 from qjax.quantum.sampling import binomial
 
 __all__ = [
@@ -33,7 +34,6 @@ __all__ = [
     "observed_shot_expval",
     "parameter_shift_expval",
     "pqc_expval",
-    "prob_one",
     "sample_counts",
     "shot_expval",
 ]
@@ -53,15 +53,6 @@ def check_shots(shots) -> None:
         raise ValueError(f"shots must be a positive integer, got {shots!r}")
     if not (np.all(np.isfinite(arr)) and np.all(arr >= 1) and np.all(arr == np.round(arr))):
         raise ValueError(f"shots must be a positive integer (>= 1), got {shots!r}")
-
-
-def prob_one(beta: jax.Array, theta: jax.Array, noise=None) -> jax.Array:
-    """P(read 1): the ideal circuit if ``noise`` is None, else the device-noise model."""
-    if noise is None:
-        return 0.5 * (1.0 - expval(beta, theta))
-    from qjax.quantum import noise as _noise  # the device model lives in its own module
-
-    return _noise.prob_one(beta, theta, noise)
 
 
 def sample_counts(key: jax.Array, p_one: jax.Array, shots, *,
@@ -84,9 +75,7 @@ def estimate_from_prob_one(key: jax.Array, p_one: jax.Array, shots, noise=None, 
     if mitigate:
         if noise is None:
             raise ValueError("readout mitigation needs a noise profile")
-        from qjax.quantum import noise as _noise
-
-        p_hat = _noise.mitigate_prob_one(p_hat, noise)
+        p_hat = mitigate_prob_one(p_hat, noise)
     return jnp.clip(1.0 - 2.0 * p_hat, -1.0, 1.0)
 
 
@@ -94,9 +83,7 @@ def measured_expval(beta, theta, noise=None, *, mitigate: bool = False) -> jax.A
     """The infinite-shot limit of the estimator: ``1 - 2 P(read 1)`` (mitigated if asked)."""
     p = prob_one(beta, theta, noise)
     if mitigate:
-        from qjax.quantum import noise as _noise
-
-        p = _noise.mitigate_prob_one(p, noise)
+        p = mitigate_prob_one(p, noise)
     return jnp.clip(1.0 - 2.0 * p, -1.0, 1.0)
 
 

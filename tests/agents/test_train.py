@@ -232,7 +232,8 @@ def test_parameter_shift_gradient_of_actor_loss_matches_exact():
     biased, whatever the estimator.) With exact shifted values the rule equals autodiff.
     """
     from qjax.env import encode_beta
-    from qjax.quantum import expval, parameter_shift_expval, shot_expval
+    from qjax.quantum import expval, shot_expval
+    from qjax.quantum.shots import parameter_shift_expval
 
     actor = HybridActor()
     shots, steps, reps = 1024, 16, 200

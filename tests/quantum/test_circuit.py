@@ -11,6 +11,7 @@ from qiskit.circuit.library import HGate, RGate, RXGate, RYGate, RZGate
 from qiskit.quantum_info import Operator, Statevector
 
 from qjax import quantum as q
+from qjax.quantum import circuit as qc
 from qjax.quantum import gates
 
 
@@ -60,8 +61,8 @@ def test_expval_matches_qiskit_statevector():
     ref = np.array([qiskit_expval(b, t) for b, t in zip(beta, theta)])
     with jax.enable_x64(True):
         ours = np.asarray(q.expval(beta, theta))
-        sv = np.asarray(q.expval_statevector(beta, theta))
-        dm = np.asarray(q.expval_density(q.density_matrix(beta, theta)))
+        sv = np.asarray(qc.expval_statevector(beta, theta))
+        dm = np.asarray(qc.expval_density(qc.density_matrix(beta, theta)))
     np.testing.assert_allclose(ours, ref, atol=1e-12)
     np.testing.assert_allclose(sv, ref, atol=1e-12)
     np.testing.assert_allclose(dm, ref, atol=1e-12)
@@ -72,7 +73,7 @@ def test_expval_matches_qiskit_statevector():
 def test_statevector_matches_qiskit_up_to_global_phase():
     beta, theta = random_inputs(3, 50)
     with jax.enable_x64(True):
-        ours = np.asarray(q.statevector(beta, theta))
+        ours = np.asarray(qc.statevector(beta, theta))
     for psi, b, t in zip(ours, beta, theta):
         ref = Statevector.from_instruction(q.to_qiskit(b, t, measure=False)).data
         assert abs(abs(np.vdot(ref, psi)) - 1) < 1e-12
@@ -83,8 +84,8 @@ def test_prx_export_equals_circuit():
     for b, t in zip(beta, theta):
         sv = Statevector.from_instruction(q.to_qiskit_prx(b, t, measure=False)).probabilities()
         assert sv[0] - sv[1] == pytest.approx(qiskit_expval(b, t), abs=1e-12)
-    qc = q.to_qiskit(beta[0], theta[0])
-    assert qc.num_qubits == 1 and qc.count_ops()["measure"] == 1
+    circ = q.to_qiskit(beta[0], theta[0])
+    assert circ.num_qubits == 1 and circ.count_ops()["measure"] == 1
 
 
 def test_expval_broadcasts():
@@ -122,10 +123,10 @@ def test_sincos_accuracy_against_float64_numpy():
     x = np.concatenate([rng.uniform(-np.pi, np.pi, 200_000), rng.uniform(-1e5, 1e5, 200_000),
                         grid, np.nextafter(grid.astype(np.float32), np.float32(np.inf)),
                         [0.0, -0.0]]).astype(np.float32)
-    s, c = jax.jit(q.sincos)(jnp.asarray(x))
+    s, c = jax.jit(qc.sincos)(jnp.asarray(x))
     xd = x.astype(np.float64)
     assert np.max(np.abs(np.asarray(s, np.float64) - np.sin(xd))) < 2e-7
     assert np.max(np.abs(np.asarray(c, np.float64) - np.cos(xd))) < 2e-7
     # the derivative (autodiff through the polynomial) is cos to the same accuracy
-    ds = jax.vmap(jax.grad(lambda t: q.sincos(t)[0]))(jnp.asarray(x[:10_000]))
+    ds = jax.vmap(jax.grad(lambda t: qc.sincos(t)[0]))(jnp.asarray(x[:10_000]))
     assert np.max(np.abs(np.asarray(ds, np.float64) - np.cos(xd[:10_000]))) < 3e-7

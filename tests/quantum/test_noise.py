@@ -15,15 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qjax.quantum import (
-    estimate_from_prob_one,
-    expval,
-    prx_sequence,
-    shot_expval,
-    to_qiskit_prx,
-)
+from qjax.quantum import estimate_from_prob_one, expval, shot_expval, to_qiskit_prx
 from qjax.quantum import noise as qn
 from qjax.quantum.noise import NoiseProfile
+from qjax.quantum.prx import prx_sequence
 
 AER_SHOTS = 100_000
 N_SIGMA = 5.0

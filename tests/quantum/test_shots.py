@@ -12,6 +12,7 @@ from qiskit.providers.basic_provider import BasicSimulator
 from scipy.stats import binom
 
 from qjax import quantum as q
+from qjax.quantum import shots as qs
 
 INPUTS = [((0.3, -0.4, 0.9), 0.7), ((1.2, 0.1, -1.4), -2.5), ((-0.2, 1.3, 0.4), 4.0),
           ((0.0, 0.0, 0.0), 1.5707963)]
@@ -29,7 +30,7 @@ def test_estimates_match_basic_simulator_counts():
         p1_qiskit = result.get_counts(i).get("1", 0) / n_q
         est = q.shot_expval(key, jnp.array(b), t, n_ours)
         p1_ours = (1 - float(est)) / 2
-        p = float(q.prob_one_noiseless(jnp.array(b), t))
+        p = float(q.prob_one(jnp.array(b), t))
         sigma = math.sqrt(max(p * (1 - p), 1e-12) * (1 / n_q + 1 / n_ours))
         assert abs(p1_ours - p1_qiskit) < 5 * sigma + 1e-6, (i, p1_ours, p1_qiskit)
         assert abs(p1_qiskit - p) < 5 * math.sqrt(max(p * (1 - p), 1e-12) / n_q) + 1e-6
@@ -73,7 +74,7 @@ def test_parameter_shift_exact_equals_autodiff():
     rng = np.random.default_rng(3)
     beta = jnp.asarray(rng.uniform(-1.5, 1.5, (50, 3)), jnp.float32)
     theta = jnp.float32(0.37)
-    g_ps = jax.grad(lambda t, b: q.parameter_shift_expval(b, t).sum(), argnums=(0, 1))(
+    g_ps = jax.grad(lambda t, b: qs.parameter_shift_expval(b, t).sum(), argnums=(0, 1))(
         theta, beta)
     g_ad = jax.grad(lambda t, b: q.expval(b, t).sum(), argnums=(0, 1))(theta, beta)
     np.testing.assert_allclose(g_ps[0], g_ad[0], rtol=1e-5, atol=1e-5)
@@ -81,7 +82,7 @@ def test_parameter_shift_exact_equals_autodiff():
     # per-element theta too
     th = jnp.asarray(rng.uniform(-3, 3, 50), jnp.float32)
     np.testing.assert_allclose(
-        jax.grad(lambda t: q.parameter_shift_expval(beta, t).sum())(th),
+        jax.grad(lambda t: qs.parameter_shift_expval(beta, t).sum())(th),
         jax.grad(lambda t: q.expval(beta, t).sum())(th), rtol=1e-5, atol=1e-6)
 
 
