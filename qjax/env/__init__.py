@@ -10,6 +10,7 @@ from qjax.env.cartpole import (
     observation,
     paper_frequency,
     reset,
+    stack_params,
     step,
 )
 from qjax.env.features import encode_beta, reduced_state
@@ -26,5 +27,6 @@ __all__ = [
     "paper_frequency",
     "reduced_state",
     "reset",
+    "stack_params",
     "step",
 ]

@@ -8,16 +8,20 @@ frequency ``f``: ``tau = 1/f`` and an episode has ``round(10 f)`` steps.
 
 The environment holds no state (gymnax style): ``reset`` and ``step`` are pure functions
 of a key, a :class:`CartPoleState` and a :class:`CartPoleParams`, and ``vmap`` over any of
-them, e.g. ``jax.vmap(step, in_axes=(0, 0, 0, None))``.
+them: ``jax.vmap(step, in_axes=(0, 0, 0, None))`` for a batch of episodes, or
+``in_axes=(0, 0, 0, 0)`` with :func:`stack_params` for a batch of physics.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 __all__ = [
@@ -29,6 +33,7 @@ __all__ = [
     "observation",
     "paper_frequency",
     "reset",
+    "stack_params",
     "step",
 ]
 
@@ -63,15 +68,43 @@ def _finite_positive(name: str, value: Any) -> float:
     return v
 
 
-@struct.dataclass
+#: Fields that fix the program: the episode length (a scan length) and the integrator
+#: (a Python branch). They are the pytree's static metadata.
+_STATIC_FIELDS = ("frequency_hz", "episode_seconds", "integrator")
+#: Fields that are pytree leaves: ``vmap`` over stacked values of these runs one program.
+_LEAF_FIELDS = ("tau", "gravity", "masscart", "masspole", "length", "force_mag", "x_threshold",
+                "theta_threshold_radians", "reward_band_radians")
+
+
+def _check_leaf(name: str, value: Any) -> None:
+    """Refuse a non-finite or non-positive leaf (scalar or array); traced values pass."""
+    if isinstance(value, jax.core.Tracer):
+        return
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    if not (np.all(np.isfinite(v)) and np.all(v > 0.0)):
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
 class CartPoleParams:
-    """Physical and episode parameters (static: changing one recompiles).
+    """Physical and episode parameters, a pytree.
 
     Defaults are Gymnasium CartPole-v1 at 50 Hz with a 10 s episode (500 steps).
 
+    The physical constants and ``tau`` are pytree *leaves*: stack several parameter sets
+    (:func:`stack_params`) and ``jax.vmap`` over them, e.g. domain randomisation of the
+    masses, the pole length or the time step, in one compiled program. ``frequency_hz``,
+    ``episode_seconds`` and ``integrator`` are static metadata, because they fix the
+    program: ``max_steps`` (a scan length) and the integration scheme. Constructed with
+    Python floats (the default), the parameters are hashable and a closure over them
+    compiles to constants, as a static argument would.
+
     Attributes:
-        frequency_hz: control frequency f; the integration step is ``tau = 1/f`` seconds.
-        episode_seconds: simulated time of a full episode; ``max_steps = round(T f)``.
+        frequency_hz: control frequency f (static); sets ``max_steps`` and the default tau.
+        episode_seconds: simulated time of a full episode (static); ``max_steps = round(T f)``.
         gravity: m/s^2.
         masscart, masspole: kg.
         length: *half* the pole length, m (Gymnasium's convention).
@@ -81,29 +114,27 @@ class CartPoleParams:
         reward_band_radians: if set, reward is 1 only while |theta| < band (paper-text
             variant); ``None`` (default) gives Gymnasium's reward of 1 on every step,
             the terminating step included.
-        integrator: ``"euler"`` (Gymnasium's default) or ``"semi-implicit"``.
+        integrator: ``"euler"`` (Gymnasium's default) or ``"semi-implicit"`` (static).
+        tau: integration step per control step (s); ``None`` (default) derives
+            ``1 / frequency_hz``. Set it to vary the step at a fixed episode length.
     """
 
-    frequency_hz: float = struct.field(pytree_node=False, default=50.0)
-    episode_seconds: float = struct.field(pytree_node=False, default=10.0)
-    gravity: float = struct.field(pytree_node=False, default=9.8)
-    masscart: float = struct.field(pytree_node=False, default=1.0)
-    masspole: float = struct.field(pytree_node=False, default=0.1)
-    length: float = struct.field(pytree_node=False, default=0.5)
-    force_mag: float = struct.field(pytree_node=False, default=10.0)
-    x_threshold: float = struct.field(pytree_node=False, default=2.4)
-    theta_threshold_radians: float = struct.field(
-        pytree_node=False, default=12 * 2 * math.pi / 360
-    )
-    reward_band_radians: float | None = struct.field(pytree_node=False, default=None)
-    integrator: str = struct.field(pytree_node=False, default="euler")
+    frequency_hz: float = 50.0
+    episode_seconds: float = 10.0
+    gravity: Any = 9.8
+    masscart: Any = 1.0
+    masspole: Any = 0.1
+    length: Any = 0.5
+    force_mag: Any = 10.0
+    x_threshold: Any = 2.4
+    theta_threshold_radians: Any = 12 * 2 * math.pi / 360
+    reward_band_radians: Any = None
+    integrator: str = "euler"
+    tau: Any = None
 
     def __post_init__(self):
-        for name in ("frequency_hz", "episode_seconds", "gravity", "masscart", "masspole",
-                     "length", "force_mag", "x_threshold", "theta_threshold_radians"):
+        for name in ("frequency_hz", "episode_seconds"):
             _finite_positive(name, getattr(self, name))
-        if self.reward_band_radians is not None:
-            _finite_positive("reward_band_radians", self.reward_band_radians)
         if self.integrator not in _INTEGRATORS:
             raise ValueError(f"integrator must be one of {_INTEGRATORS}, got {self.integrator!r}")
         if self.max_steps < 1:
@@ -111,13 +142,19 @@ class CartPoleParams:
                 f"episode_seconds * frequency_hz = {self.episode_seconds * self.frequency_hz} "
                 "gives an episode of zero steps"
             )
+        if self.tau is None:
+            object.__setattr__(self, "tau", 1.0 / self.frequency_hz)
+        for name in _LEAF_FIELDS:
+            if not (name == "reward_band_radians" and self.reward_band_radians is None):
+                _check_leaf(name, getattr(self, name))
 
-    # Derived constants: computed, never literals.
-    @property
-    def tau(self) -> float:
-        """Integration step (s): 1 / frequency_hz."""
-        return 1.0 / self.frequency_hz
+    def replace(self, **updates) -> CartPoleParams:
+        """A copy with ``updates``; a new ``frequency_hz`` without a ``tau`` re-derives tau."""
+        if "frequency_hz" in updates and "tau" not in updates:
+            updates["tau"] = None
+        return dataclasses.replace(self, **updates)
 
+    # Derived constants: computed, never literals (Python floats, or arrays for leaves).
     @property
     def max_steps(self) -> int:
         """Steps in a full episode: round(episode_seconds * frequency_hz)."""
@@ -129,11 +166,13 @@ class CartPoleParams:
         return float(self.max_steps)
 
     @property
-    def total_mass(self) -> float:
+    def total_mass(self):
+        """masspole + masscart (kg)."""
         return self.masspole + self.masscart
 
     @property
-    def polemass_length(self) -> float:
+    def polemass_length(self):
+        """masspole * length (kg m)."""
         return self.masspole * self.length
 
     @classmethod
@@ -146,6 +185,54 @@ class CartPoleParams:
         kwargs.setdefault("theta_threshold_radians", 0.418)
         kwargs.setdefault("reward_band_radians", 0.2)
         return cls(**kwargs)
+
+
+def _flatten_with_keys(p: CartPoleParams):
+    children = [(jax.tree_util.GetAttrKey(n), getattr(p, n)) for n in _LEAF_FIELDS]
+    return children, tuple(getattr(p, n) for n in _STATIC_FIELDS)
+
+
+def _unflatten(aux: tuple, children) -> CartPoleParams:
+    # Bypasses __init__: JAX rebuilds params from tracers, batch axes or None placeholders,
+    # which are no physical values to validate.
+    p = object.__new__(CartPoleParams)
+    for name, value in zip(_STATIC_FIELDS, aux):
+        object.__setattr__(p, name, value)
+    for name, value in zip(_LEAF_FIELDS, children):
+        object.__setattr__(p, name, value)
+    return p
+
+
+jax.tree_util.register_pytree_with_keys(
+    CartPoleParams, _flatten_with_keys, _unflatten,
+    flatten_func=lambda p: ([getattr(p, n) for n in _LEAF_FIELDS],
+                            tuple(getattr(p, n) for n in _STATIC_FIELDS)))
+
+
+def stack_params(params: Sequence[CartPoleParams]) -> CartPoleParams:
+    """Stack parameter sets along a new leading axis, for ``jax.vmap`` over parameters.
+
+    Args:
+        params: ``n >= 1`` :class:`CartPoleParams` with the same static fields
+            (``frequency_hz``, ``episode_seconds``, ``integrator``: one episode length) and
+            all or none with a ``reward_band_radians``.
+
+    Returns:
+        One :class:`CartPoleParams` whose leaves have shape ``(n,)``.
+    """
+    params = list(params)
+    if not params:
+        raise ValueError("stack_params needs at least one CartPoleParams")
+    treedef = jax.tree.structure(params[0])
+    for i, p in enumerate(params):
+        if not isinstance(p, CartPoleParams):
+            raise TypeError(f"params[{i}] is a {type(p).__name__}, not CartPoleParams")
+        if jax.tree.structure(p) != treedef:
+            raise ValueError(
+                f"params[{i}] differs from params[0] in a static field (frequency_hz, "
+                "episode_seconds, integrator) or in having a reward band; vmap runs one "
+                "episode length: vary tau instead of frequency_hz")
+    return jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *params)
 
 
 #: CartPole-v1 at 50 Hz, 10 s episodes (immutable; the default of ``reset``/``step``).
@@ -217,7 +304,7 @@ def step(key: jax.Array, state: CartPoleState, action: jax.Array,
         key: unused (CartPole is deterministic); kept first for the gymnax signature.
         state: current state (unbatched).
         action: scalar int, 0 = push left, 1 = push right.
-        params: static parameters.
+        params: parameters (leaves may be traced, e.g. under ``vmap``).
 
     Returns:
         ``(obs, state, reward, terminated, truncated, info)``, the gymnax >= 1.0 shape.

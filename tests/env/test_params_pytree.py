@@ -1,0 +1,124 @@
+"""CartPoleParams as a pytree: physical constants and tau are leaves, the episode length is
+static, so ``jax.vmap`` over stacked parameters (domain randomisation) runs one program and
+each batch member steps exactly as Gymnasium's CartPoleEnv with those constants."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+
+from qjax import env as qenv
+
+
+def random_params(rng, n, **static):
+    """n parameter sets around CartPole-v1, all at one episode length."""
+    return [qenv.CartPoleParams(
+        masscart=float(rng.uniform(0.5, 2.0)), masspole=float(rng.uniform(0.05, 0.5)),
+        length=float(rng.uniform(0.25, 1.0)), tau=float(rng.uniform(0.01, 0.05)),
+        gravity=float(rng.uniform(9.0, 10.5)), force_mag=float(rng.uniform(5.0, 15.0)),
+        **static) for _ in range(n)]
+
+
+def gym_step_with(p, state, action):
+    """Gymnasium's CartPoleEnv with p's constants (it stores the derived ones too)."""
+    env = CartPoleEnv()
+    env.reset(seed=0)
+    for name in ("gravity", "masscart", "masspole", "length", "force_mag", "tau",
+                 "total_mass", "polemass_length"):
+        setattr(env, name, float(getattr(p, name)))
+    env.state = np.array(state, dtype=np.float64)
+    env.steps_beyond_terminated = None
+    _, r, term, _, _ = env.step(int(action))
+    return env.state.copy(), r, term
+
+
+def test_leaves_and_static_fields():
+    p = qenv.CartPoleParams(frequency_hz=25.0)
+    leaves, treedef = jax.tree.flatten(p)
+    # tau, gravity, masscart, masspole, length, force_mag, x_threshold, theta_threshold
+    assert len(leaves) == 8 and leaves[0] == pytest.approx(0.04)
+    assert jax.tree.unflatten(treedef, leaves) == p
+    assert hash(p) == hash(qenv.CartPoleParams(frequency_hz=25.0))  # usable as a static arg
+    assert len(jax.tree.leaves(qenv.CartPoleParams.paper_text())) == 9  # + reward band
+    keyed = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(p)[0]]
+    assert keyed[:3] == [".tau", ".gravity", ".masscart"]
+
+
+def test_derived_constants_follow_leaves():
+    p = qenv.CartPoleParams(frequency_hz=100.0)
+    assert p.tau == 0.01 and p.max_steps == 1000
+    assert p.replace(frequency_hz=20.0).tau == 0.05  # a new frequency re-derives tau
+    assert p.replace(tau=0.02).tau == 0.02 and p.replace(tau=0.02).max_steps == 1000
+    s = qenv.stack_params([qenv.CartPoleParams(masspole=0.2, length=0.6),
+                           qenv.CartPoleParams(masspole=0.4, length=0.7)])
+    np.testing.assert_allclose(s.total_mass, [1.2, 1.4], rtol=1e-6)
+    np.testing.assert_allclose(s.polemass_length, [0.12, 0.28], rtol=1e-6)
+    assert s.max_steps == 500
+
+
+@pytest.mark.parametrize("frequency_hz", [50.0, 100.0 / 3])
+def test_vmap_over_stacked_params_equals_gymnasium(frequency_hz):
+    """One vmapped step over 256 physics (masses, length, gravity, force, tau) equals
+    Gymnasium stepping each from the same state, to float64 rounding."""
+    rng = np.random.default_rng(int(frequency_hz))
+    n = 256
+    plist = random_params(rng, n, frequency_hz=frequency_hz)
+    states = np.stack([rng.uniform(-2.0, 2.0, n), rng.uniform(-2, 2, n),
+                       rng.uniform(-0.2, 0.2, n), rng.uniform(-3, 3, n)], -1)
+    actions = rng.integers(0, 2, n)
+    with jax.enable_x64(True):
+        params = qenv.stack_params(plist)
+        assert params.masspole.shape == (n,) and params.masspole.dtype == jnp.float64
+        st = qenv.CartPoleState(*(jnp.asarray(states[:, i]) for i in range(4)),
+                                time=jnp.zeros(n, jnp.int32))
+        keys = jax.random.split(jax.random.key(0), n)
+        f = jax.jit(jax.vmap(qenv.step))
+        obs, _, rew, term, _, _ = f(keys, st, jnp.asarray(actions, jnp.int32), params)
+    ref = [gym_step_with(p, s, a) for p, s, a in zip(plist, states, actions)]
+    np.testing.assert_allclose(np.asarray(obs), np.stack([r[0] for r in ref]),
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(term), [r[2] for r in ref])
+    np.testing.assert_array_equal(np.asarray(rew), [r[1] for r in ref])
+    # the physics really differ: the same state and action give different next states
+    assert np.std(np.asarray(obs)[:, 3]) > 0.1
+
+
+def test_domain_randomised_episodes_in_one_program():
+    """Whole episodes vmapped over params equal the same episodes run with each parameter
+    set closed over as constants (float32, within rounding of a chaotic rollout's start)."""
+    rng = np.random.default_rng(3)
+    plist = random_params(rng, 8, episode_seconds=0.5)
+    params = qenv.stack_params(plist)
+
+    def episode(key, p):
+        _, s0 = qenv.reset(key, p)
+
+        def body(s, _):
+            obs, s, *_ = qenv.step(key, s, (s.theta > 0).astype(jnp.int32), p)
+            return s, obs
+        return jax.lax.scan(body, s0, None, length=p.max_steps)[1]
+
+    keys = jax.random.split(jax.random.key(1), 8)
+    batched = jax.jit(jax.vmap(episode))(keys, params)
+    assert batched.shape == (8, 25, 4)
+    for i, p in enumerate(plist):
+        one = jax.jit(lambda k, p=p: episode(k, p))(keys[i])
+        np.testing.assert_allclose(batched[i], one, rtol=1e-4, atol=1e-5)
+    # in_axes given as a tree of the params' own structure works too
+    axes = jax.tree.map(lambda _: 0, params)
+    again = jax.jit(jax.vmap(episode, in_axes=(0, axes)))(keys, params)
+    np.testing.assert_array_equal(again, batched)
+
+
+def test_bad_params_and_stacks_refused():
+    with pytest.raises(ValueError, match="masspole"):
+        qenv.CartPoleParams(masspole=np.array([0.1, -0.1]))
+    with pytest.raises(ValueError, match="tau"):
+        qenv.CartPoleParams(tau=float("nan"))
+    with pytest.raises(ValueError, match="length"):
+        qenv.CartPoleParams(length="long")
+    with pytest.raises(ValueError, match="static field"):
+        qenv.stack_params([qenv.CartPoleParams(), qenv.CartPoleParams(frequency_hz=25.0)])
+    with pytest.raises(ValueError, match="at least one"):
+        qenv.stack_params([])
