@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -30,20 +31,182 @@ import numpy as np
 
 from experiments import _cli
 from qjax.env import PAPER_FREQUENCIES_HZ, frequency_label
-from qjax.quantum.noise import FAKE_ADONIS_QUBITS, NOISE_PRESETS
+from qjax.quantum.noise import FAKE_ADONIS_QUBITS, NOISE_PRESETS, NoiseProfile
 from qjax.transfer import (
     PAPER_SHOTS,
     RECIPES,
+    TransferResult,
     check_frequencies,
     check_shot_counts,
-    noise_from_cli,
     recipe_config,
     run_transfer,
     train_or_load,
-    write_outputs,
 )
 
 DEFAULT_FREQUENCIES = [frequency_label(f) for f in PAPER_FREQUENCIES_HZ]
+
+
+def _fmt(mean, std) -> str:
+    return f"{mean:.2f} ± {std:.2f}"
+
+
+def plot_matrix(ax, mean: np.ndarray, std: np.ndarray, *, row_labels, col_labels,
+                title: str, vmax: float = 10.0, diverging: bool = False):
+    """One heatmap in the paper's style: rows f_train, columns f_inf, cells ``mean ± std``.
+
+    Returns the image (for a colorbar).
+    """
+    if diverging:
+        lim = max(float(np.max(np.abs(mean))), 1e-9)
+        im = ax.imshow(mean, cmap="RdBu", vmin=-lim, vmax=lim, origin="upper")
+    else:
+        im = ax.imshow(mean, cmap="viridis", vmin=0.0, vmax=vmax, origin="upper")
+    for r in range(mean.shape[0]):
+        for c in range(mean.shape[1]):
+            v = mean[r, c]
+            if diverging:
+                color = "white" if abs(v) > 0.6 * lim else "black"
+                text = f"{v:+.2f}\n± {std[r, c]:.2f}"
+            else:
+                color = "black" if v > 0.6 * vmax else "white"
+                text = f"{v:.2f}\n± {std[r, c]:.2f}"
+            ax.text(c, r, text, ha="center", va="center", color=color, fontsize=8)
+    ax.set_xticks(range(len(col_labels)), col_labels)
+    ax.set_yticks(range(len(row_labels)), row_labels)
+    ax.set_xlabel("inference frequency f_inf (Hz)")
+    ax.set_ylabel("training frequency f_train (Hz)")
+    ax.set_title(title, fontsize=10)
+    return im
+
+
+def _write_table_csv(path: Path, mean, std, rows, cols):
+    lines = ["f_train_hz \\ f_inf_hz," + ",".join(cols)]
+    for r, lab in enumerate(rows):
+        lines.append(lab + "," + ",".join(_fmt(mean[r, c], std[r, c])
+                                          for c in range(len(cols))))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_outputs(result: TransferResult, out_dir, *, title: str = "",
+                  extra: dict | None = None) -> dict[str, list[Path]]:
+    """Write tables (CSV, JSON) and heatmaps (PNG) of ``result`` into ``out_dir``.
+
+    Files: ``transfer.json`` (everything), ``durations.csv`` (long format, one row per
+    cell), ``durations.npz`` (every episode's duration with its agent's f_train and seed),
+    per shot count and mode ``table_<mode>_<N>shots.csv`` (the 5 x 5 ``mean ± std``)
+    and ``heatmap_<mode>_<N>shots.png``, ``heatmaps_<mode>.png`` (all shot counts); with
+    mitigation also ``heatmap_difference_<N>shots.png`` / ``heatmaps_difference.png``
+    (mitigated - unmitigated; the std shown is that of the paired per-episode difference).
+
+    Returns:
+        ``{"csv": [...], "json": [...], "npz": [...], "png": [...]}``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [frequency_label(f) for f in result.train_frequencies_hz]
+    cols = [frequency_label(f) for f in result.inference_frequencies_hz]
+    files = {"csv": [], "json": [], "png": []}
+    noise_name = result.noise.get("preset", "noise")
+    if result.noise.get("qubit"):
+        noise_name += f" {result.noise['qubit']}"
+
+    data = result.to_json()
+    if extra:
+        data.update(extra)
+    p = out / "transfer.json"
+    p.write_text(json.dumps(data, indent=2))
+    files["json"].append(p)
+
+    p = out / "durations.npz"
+    np.savez_compressed(p, durations_s=result.durations_s,
+                        train_frequency_hz=result.train_frequency_hz, seeds=result.seeds,
+                        inference_frequencies_hz=np.asarray(result.inference_frequencies_hz),
+                        shots=np.asarray(result.shots),
+                        mitigate_modes=np.asarray(result.mitigate_modes))
+    files["npz"] = [p]
+
+    long = [("mode,shots,f_train_hz,f_inf_hz,mean_s,std_s,std_of_agent_means_s,"
+            "full_fraction,n")]
+    cells = {m: result.cells(m) for m in result.mitigate_modes}
+    for m, c in cells.items():
+        mode = "mitigated" if m else "unmitigated"
+        for s, n in enumerate(result.shots):
+            for r, fr in enumerate(rows):
+                for k, fc in enumerate(cols):
+                    long.append(f"{mode},{n},{fr},{fc},{c['mean'][s, r, k]:.4f},"
+                                f"{c['std'][s, r, k]:.4f},"
+                                f"{c['std_of_agent_means'][s, r, k]:.4f},"
+                                f"{c['full_fraction'][s, r, k]:.3f},{int(c['n'][s, r, k])}")
+    p = out / "durations.csv"
+    p.write_text("\n".join(long) + "\n")
+    files["csv"].append(p)
+
+    def grid(n_panels):
+        ncol = min(2, n_panels)
+        nrow = math.ceil(n_panels / ncol)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(6.4 * ncol, 5.2 * nrow), squeeze=False,
+                                 layout="constrained")
+        for ax in axes.flat[n_panels:]:
+            ax.axis("off")
+        return fig, axes.flat
+
+    def panels(mean, std, mode_title, stem, diverging=False):
+        for s, n in enumerate(result.shots):
+            fig, ax = plt.subplots(figsize=(6.4, 5.2), layout="constrained")
+            im = plot_matrix(ax, mean[s], std[s], row_labels=rows, col_labels=cols,
+                             title=f"{title}{noise_name}, {n} shots, {mode_title}",
+                             vmax=result.episode_seconds, diverging=diverging)
+            fig.colorbar(im, ax=ax, label="Δ duration (s)" if diverging else "duration (s)")
+            p = out / f"heatmap_{stem}_{n}shots.png"
+            fig.savefig(p, dpi=120)
+            plt.close(fig)
+            files["png"].append(p)
+        fig, axes = grid(len(result.shots))
+        for s, (n, ax) in enumerate(zip(result.shots, axes)):
+            im = plot_matrix(ax, mean[s], std[s], row_labels=rows, col_labels=cols,
+                             title=f"{n} shots", vmax=result.episode_seconds,
+                             diverging=diverging)
+            fig.colorbar(im, ax=ax, label="Δ duration (s)" if diverging else "duration (s)")
+        fig.suptitle(f"{title}{noise_name}: mean balancing duration ± std, {mode_title}")
+        p = out / f"heatmaps_{stem}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        files["png"].append(p)
+
+    for m, c in cells.items():
+        mode = "mitigated" if m else "unmitigated"
+        for s, n in enumerate(result.shots):
+            p = out / f"table_{mode}_{n}shots.csv"
+            _write_table_csv(p, c["mean"][s], c["std"][s], rows, cols)
+            files["csv"].append(p)
+        panels(c["mean"], c["std"], "readout mitigation" if m else "no mitigation", mode)
+
+    if len(result.mitigate_modes) == 2:
+        dc = result.difference_cells()
+        dm, ds = dc["mean"], dc["std"]
+        for s, n in enumerate(result.shots):
+            p = out / f"table_difference_{n}shots.csv"
+            _write_table_csv(p, dm[s], ds[s], rows, cols)
+            files["csv"].append(p)
+        panels(dm, ds, "mitigated − unmitigated", "difference", diverging=True)
+    return files
+
+
+def noise_from_cli(name: str, qubit: str | None) -> tuple[NoiseProfile, dict]:
+    """``(profile, info)`` for ``--noise``/``--qubit`` (errors list the valid values)."""
+    if name not in NOISE_PRESETS:
+        raise ValueError(f"unknown noise preset {name!r}; valid presets: "
+                         f"{', '.join(NOISE_PRESETS)}")
+    profile = NoiseProfile.from_name(name, qubit=qubit)
+    info = {"preset": name}
+    if name == "fake_adonis":
+        info["qubit"] = qubit or "QB3"
+    return profile, info
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -169,7 +332,7 @@ def main(argv=None) -> int:
         agents, summary, returns = train_or_load(
             args.recipe, f_train, args.seeds, root / "train", episodes=args.episodes,
             train_shots=args.train_shots, episode_seconds=args.episode_seconds,
-            progress=progress)
+            progress=progress, log=(lambda m: print(m, flush=True)) if progress else None)
     except (ValueError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -13,8 +13,9 @@ mode x shot counts x episodes) is one ``jax.jit(jax.vmap(...))`` batch per frequ
 episode is a ``lax.while_loop`` that stops when it terminates (under ``vmap``, when the
 batch's last episode ends), so no padding or masks are needed.
 
-Readout mitigation (``--mitigate``) is a traced flag: the unmitigated and the mitigated
-policy run in the same batch with the *same* keys, so both start from the same reset states
+Each episode is :func:`qjax.agents.evaluate` (the one inference rollout). Readout
+mitigation is its traced ``mitigate`` argument: the unmitigated and the mitigated policy
+run in the same batch with the *same* keys, so both start from the same reset states
 and the first steps see the same shot counts (common random numbers; their difference map
 is less noisy than two independent runs).
 
@@ -22,51 +23,41 @@ Keys: the episode key of (agent seed s, f_train, f_inf, N, episode e) is
 ``split(fold_in(fold_in(fold_in(fold_in(key, mHz(f_inf)), mHz(f_train)), s), N), E)[e]``
 with ``mHz(f) = round(1000 f)``, so a cell's numbers do not depend on which other
 frequencies, seeds or shot counts are in the run.
+
+The library returns data (:class:`AgentBatch`, :class:`TransferResult` with its cell
+statistics); ``python -m experiments.transfer_matrix`` prints, plots and writes files.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import json
-import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
 
-from qjax.env import (
-    PAPER_FREQUENCIES_HZ,
-    CartPoleParams,
-    encode_beta,
-    frequency_label,
-    paper_frequency,
-    reset,
-    step,
-)
-from qjax.quantum import prob_one, sample_counts
-from qjax.quantum.noise import NOISE_PRESETS, NoiseProfile, mitigate_prob_one
+from qjax.agents.evaluate import evaluate
+from qjax.env import PAPER_FREQUENCIES_HZ, CartPoleParams, frequency_label, paper_frequency
+from qjax.quantum.noise import NoiseProfile
 
 __all__ = [
+    "MAX_SHOTS",
     "PAPER_SHOTS",
     "RECIPES",
     "AgentBatch",
     "TransferResult",
     "check_frequencies",
     "check_shot_counts",
-    "episode_steps",
     "load_agents",
     "make_batch_fn",
-    "plot_matrix",
     "recipe_config",
     "run_transfer",
     "train_or_load",
-    "write_outputs",
 ]
 
 #: Inference shot budgets of the paper's duration matrices.
@@ -76,6 +67,9 @@ PAPER_SHOTS = (128, 256, 512, 1024)
 #: with 4096 noiseless shots, Adam lr 0.05 for actor and critic, betas 0.9/0.999); what the
 #: paper leaves open is pinned in :func:`recipe_config`. ``tuned``: lr 0.01, 1000 episodes.
 RECIPES = ("paper", "tuned")
+
+#: Largest shot count per circuit: the batch holds shot counts as uint32.
+MAX_SHOTS = int(np.iinfo(np.uint32).max)
 
 
 def _mhz(f: float) -> int:
@@ -112,7 +106,7 @@ def check_frequencies(values: Sequence[Any], *, episode_seconds: float = 10.0,
 
 
 def check_shot_counts(values: Sequence[Any]) -> tuple[int, ...]:
-    """Positive integer shot budgets (the paper's: 128, 256, 512, 1024)."""
+    """Positive integer shot budgets up to :data:`MAX_SHOTS` (the paper's: 128 ... 1024)."""
     valid = ", ".join(str(s) for s in PAPER_SHOTS)
     values = list(values)
     if not values:
@@ -123,11 +117,14 @@ def check_shot_counts(values: Sequence[Any]) -> tuple[int, ...]:
         try:
             n = int(v)
             ok = ok and n == float(v) and n >= 1
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             ok = False
         if not ok:
             raise ValueError(f"shot counts must be positive integers (e.g. the paper's {valid}),"
                              f" got {v!r}")
+        if n > MAX_SHOTS:
+            raise ValueError(f"shot count {v!r} is above {MAX_SHOTS} = 2^32 - 1, the largest "
+                             "the sampler's uint32 shot count holds")
         out.append(n)
     if len(set(out)) != len(out):
         raise ValueError(f"duplicated shot counts: {values}")
@@ -224,7 +221,9 @@ def _training_summary(returns: np.ndarray, solved: np.ndarray, max_return: float
 
 def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Sequence[int],
                   root, *, episodes: int | None = None, train_shots: int | None = None,
-                  episode_seconds: float = 10.0, progress: bool = True) -> tuple[AgentBatch, dict, dict]:
+                  episode_seconds: float = 10.0, progress: bool = True,
+                  log: Callable[[str], None] | None = None,
+                  ) -> tuple[AgentBatch, dict, dict]:
     """Train (or, with checkpoints present, load) one ensemble per training frequency.
 
     Each ``f_train`` has its own trainer run directory ``root/f<label>Hz`` (the trainer's
@@ -237,6 +236,10 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
         training summary (mean return of the last 50 episodes vs the maximum 10 f, solve
         episodes) and the ``(seeds, episodes)`` training returns (NaN: not played because
         every agent was solved and frozen).
+
+    Args:
+        progress: the trainer's progress bar while training.
+        log: called with a one-line note before each ensemble that trains (e.g. ``print``).
     """
     from qjax.agents import load_agent, train, validate_seeds
 
@@ -251,9 +254,9 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
         resume = (run_dir / "run.json").exists()
         complete = _complete_on_disk(run_dir, seeds)
         t0 = time.perf_counter()
-        if progress and not complete:
-            print(f"training {len(seeds)} agents at f_train = {frequency_label(f)} Hz "
-                  f"({cfg.episodes} episodes, recipe {recipe!r}) -> {run_dir}", flush=True)
+        if log is not None and not complete:
+            log(f"training {len(seeds)} agents at f_train = {frequency_label(f)} Hz "
+                  f"({cfg.episodes} episodes, recipe {recipe!r}) -> {run_dir}")
         result = train(cfg, seeds, out_dir=run_dir, resume=resume,
                        progress=progress and not complete)
         trained_now = not complete
@@ -311,67 +314,9 @@ def load_agents(run_dirs: dict[float, Any], seeds: Sequence[int]) -> AgentBatch:
 
 # ---------------------------------------------------------------------------- inference
 
-def episode_steps(key: jax.Array, actor_params, mitigate: jax.Array, shots: jax.Array, *,
-                  actor, env_params: CartPoleParams, noise: NoiseProfile | None,
-                  greedy: bool = False) -> jax.Array:
-    """Steps survived in one inference episode of a hybrid actor, N shots per decision.
-
-    The same rollout as :func:`qjax.agents.evaluate` (same key use, so with
-    ``mitigate=False`` it returns the same steps for the same key), with readout
-    mitigation as a *traced* flag so mitigated and unmitigated episodes share one batch.
-
-    Args:
-        key: episode key (split into reset and run; step t folds t into the run key, then
-            splits into PQC shots and action sampling).
-        actor_params: flax variables of ``actor`` (unbatched).
-        mitigate: bool scalar: invert ``noise``'s readout confusion on the measured P(1).
-        shots: shots per PQC evaluation (int or float scalar, traced).
-        actor: a :class:`~qjax.models.HybridActor`.
-        env_params: CartPole at the inference frequency (static).
-        noise: device profile (``None``: ideal circuit; then ``mitigate`` must be False).
-        greedy: arg-max actions instead of sampling from the softmax policy.
-    Returns:
-        int32 scalar in ``[1, env_params.max_steps]``.
-    """
-    k_reset, k_run = jax.random.split(key)
-    obs, env_state = reset(k_reset, env_params)
-    max_steps = env_params.max_steps
-    theta = actor_params["params"]["theta"]
-    mitigate = jnp.asarray(mitigate, bool)
-
-    def cond(carry):
-        t, _, _, done = carry
-        return (t < max_steps) & ~done
-
-    def body(carry):
-        t, obs, env_state, _ = carry
-        k_t = jax.random.fold_in(k_run, t)
-        k_pqc, k_act = jax.random.split(k_t)
-        # MEASURE: N shots of the (noisy) PQC, as qjax.quantum.estimate_from_prob_one
-        p_read = prob_one(encode_beta(obs), theta, noise)
-        n = jnp.asarray(shots, p_read.dtype)
-        p_hat = sample_counts(k_pqc, p_read, shots) / n
-        if noise is not None:
-            p_hat = jnp.where(mitigate, mitigate_prob_one(p_hat, noise), p_hat)
-        z = jnp.clip(1.0 - 2.0 * p_hat, -1.0, 1.0)
-        # ACT
-        logits = actor.apply(actor_params, z, method="head")
-        if greedy:
-            action = jnp.argmax(logits, axis=-1).astype(jnp.int32)
-        else:
-            action = jax.random.categorical(k_act, logits).astype(jnp.int32)
-        obs, env_state, _, terminated, truncated, _ = step(k_act, env_state, action,
-                                                           env_params)
-        return t + 1, obs, env_state, terminated | truncated
-
-    t, _, _, _ = lax.while_loop(
-        cond, body, (jnp.zeros((), jnp.int32), obs, env_state, jnp.zeros((), bool)))
-    return t
-
-
 def make_batch_fn(actor, env_params: CartPoleParams, noise: NoiseProfile | None, *,
                   episodes: int, greedy: bool = False):
-    """The jitted batch of one inference frequency.
+    """The jitted batch of one inference frequency: :func:`qjax.agents.evaluate` per episode.
 
     Returns:
         ``fn(key, params (A, ...), train_mhz (A,), seeds (A,), modes (M,), shots (S,))
@@ -382,7 +327,7 @@ def make_batch_fn(actor, env_params: CartPoleParams, noise: NoiseProfile | None,
     agent's parameters gathered): nested ``vmap``s of the binomial sampler's loops inside
     the episode loop compile several times slower.
     """
-    one = functools.partial(episode_steps, actor=actor, env_params=env_params, noise=noise,
+    one = functools.partial(evaluate, env_params=env_params, actor=actor, noise=noise,
                             greedy=greedy)
     f_inf_mhz = _mhz(env_params.frequency_hz)
 
@@ -401,8 +346,8 @@ def make_batch_fn(actor, env_params: CartPoleParams, noise: NoiseProfile | None,
             jnp.arange(n_a), jnp.arange(n_m), jnp.arange(n_s), jnp.arange(episodes),
             indexing="ij"))
         flat_params = jax.tree.map(lambda x: x[idx_a], params)
-        steps = jax.vmap(one)(keys[idx_a, idx_s, idx_e], flat_params, modes[idx_m],
-                              shots[idx_s])
+        steps = jax.vmap(lambda k, p, m, n: one(k, p, mitigate=m, shots=n))(
+            keys[idx_a, idx_s, idx_e], flat_params, modes[idx_m], shots[idx_s])
         return steps.reshape(n_a, n_m, n_s, episodes)
 
     return fn
@@ -456,6 +401,26 @@ class TransferResult:
             out["std_of_agent_means"][:, j] = x.mean(-1).std(-1)
             out["full_fraction"][:, j] = (flat >= full[None, :, None] - 1e-6).mean(-1)
             out["n"][:, j] = flat.shape[-1]
+        return out
+
+    def difference_cells(self) -> dict[str, np.ndarray]:
+        """Mitigated minus unmitigated, paired per episode (same keys): ``mean`` and ``std``
+        (ddof 0) of the per-episode difference per (shots, f_train, f_inf), each
+        ``(S, F_train, F_inf)``.
+
+        Raises:
+            ValueError: the result holds only one mitigation mode.
+        """
+        if self.mitigate_modes != (False, True):
+            raise ValueError("the difference needs both mitigation modes (mitigate=True)")
+        diff = self.durations_s[:, :, 1] - self.durations_s[:, :, 0]  # (A, F, S, E)
+        ft = self.train_frequencies_hz
+        shape = (len(self.shots), len(ft), len(self.inference_frequencies_hz))
+        out = {"mean": np.zeros(shape), "std": np.zeros(shape)}
+        for j, f in enumerate(ft):
+            x = np.transpose(diff[self.train_frequency_hz == f], (2, 1, 0, 3))
+            flat = x.reshape(x.shape[0], x.shape[1], -1)
+            out["mean"][:, j], out["std"][:, j] = flat.mean(-1), flat.std(-1)
         return out
 
     def to_json(self) -> dict:
@@ -546,174 +511,3 @@ def run_transfer(key: jax.Array, agents: AgentBatch, *,
                           inference_frequencies_hz=f_inf, shots=shots, mitigate_modes=modes,
                           seeds=agents.seeds, episode_seconds=float(episode_seconds),
                           noise=info, wall_time_s=walls)
-
-
-# ---------------------------------------------------------------------------- outputs
-
-def _fmt(mean, std) -> str:
-    return f"{mean:.2f} ± {std:.2f}"
-
-
-def plot_matrix(ax, mean: np.ndarray, std: np.ndarray, *, row_labels, col_labels,
-                title: str, vmax: float = 10.0, diverging: bool = False):
-    """One heatmap in the paper's style: rows f_train, columns f_inf, cells ``mean ± std``.
-
-    Returns the image (for a colorbar).
-    """
-    if diverging:
-        lim = max(float(np.max(np.abs(mean))), 1e-9)
-        im = ax.imshow(mean, cmap="RdBu", vmin=-lim, vmax=lim, origin="upper")
-    else:
-        im = ax.imshow(mean, cmap="viridis", vmin=0.0, vmax=vmax, origin="upper")
-    for r in range(mean.shape[0]):
-        for c in range(mean.shape[1]):
-            v = mean[r, c]
-            if diverging:
-                color = "white" if abs(v) > 0.6 * lim else "black"
-                text = f"{v:+.2f}\n± {std[r, c]:.2f}"
-            else:
-                color = "black" if v > 0.6 * vmax else "white"
-                text = f"{v:.2f}\n± {std[r, c]:.2f}"
-            ax.text(c, r, text, ha="center", va="center", color=color, fontsize=8)
-    ax.set_xticks(range(len(col_labels)), col_labels)
-    ax.set_yticks(range(len(row_labels)), row_labels)
-    ax.set_xlabel("inference frequency f_inf (Hz)")
-    ax.set_ylabel("training frequency f_train (Hz)")
-    ax.set_title(title, fontsize=10)
-    return im
-
-
-def _write_table_csv(path: Path, mean, std, rows, cols):
-    lines = ["f_train_hz \\ f_inf_hz," + ",".join(cols)]
-    for r, lab in enumerate(rows):
-        lines.append(lab + "," + ",".join(_fmt(mean[r, c], std[r, c])
-                                          for c in range(len(cols))))
-    path.write_text("\n".join(lines) + "\n")
-
-
-def write_outputs(result: TransferResult, out_dir, *, title: str = "",
-                  extra: dict | None = None) -> dict[str, list[Path]]:
-    """Write tables (CSV, JSON) and heatmaps (PNG) of ``result`` into ``out_dir``.
-
-    Files: ``transfer.json`` (everything), ``durations.csv`` (long format, one row per
-    cell), ``durations.npz`` (every episode's duration with its agent's f_train and seed),
-    per shot count and mode ``table_<mode>_<N>shots.csv`` (the 5 x 5 ``mean ± std``)
-    and ``heatmap_<mode>_<N>shots.png``, ``heatmaps_<mode>.png`` (all shot counts); with
-    mitigation also ``heatmap_difference_<N>shots.png`` / ``heatmaps_difference.png``
-    (mitigated - unmitigated; the std shown is that of the paired per-episode difference).
-
-    Returns:
-        ``{"csv": [...], "json": [...], "npz": [...], "png": [...]}``.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = [frequency_label(f) for f in result.train_frequencies_hz]
-    cols = [frequency_label(f) for f in result.inference_frequencies_hz]
-    files = {"csv": [], "json": [], "png": []}
-    noise_name = result.noise.get("preset", "noise")
-    if result.noise.get("qubit"):
-        noise_name += f" {result.noise['qubit']}"
-
-    data = result.to_json()
-    if extra:
-        data.update(extra)
-    p = out / "transfer.json"
-    p.write_text(json.dumps(data, indent=2))
-    files["json"].append(p)
-
-    p = out / "durations.npz"
-    np.savez_compressed(p, durations_s=result.durations_s,
-                        train_frequency_hz=result.train_frequency_hz, seeds=result.seeds,
-                        inference_frequencies_hz=np.asarray(result.inference_frequencies_hz),
-                        shots=np.asarray(result.shots),
-                        mitigate_modes=np.asarray(result.mitigate_modes))
-    files["npz"] = [p]
-
-    long = [("mode,shots,f_train_hz,f_inf_hz,mean_s,std_s,std_of_agent_means_s,"
-            "full_fraction,n")]
-    cells = {m: result.cells(m) for m in result.mitigate_modes}
-    for m, c in cells.items():
-        mode = "mitigated" if m else "unmitigated"
-        for s, n in enumerate(result.shots):
-            for r, fr in enumerate(rows):
-                for k, fc in enumerate(cols):
-                    long.append(f"{mode},{n},{fr},{fc},{c['mean'][s, r, k]:.4f},"
-                                f"{c['std'][s, r, k]:.4f},"
-                                f"{c['std_of_agent_means'][s, r, k]:.4f},"
-                                f"{c['full_fraction'][s, r, k]:.3f},{int(c['n'][s, r, k])}")
-    p = out / "durations.csv"
-    p.write_text("\n".join(long) + "\n")
-    files["csv"].append(p)
-
-    def grid(n_panels):
-        ncol = min(2, n_panels)
-        nrow = math.ceil(n_panels / ncol)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(6.4 * ncol, 5.2 * nrow), squeeze=False,
-                                 layout="constrained")
-        for ax in axes.flat[n_panels:]:
-            ax.axis("off")
-        return fig, axes.flat
-
-    def panels(mean, std, mode_title, stem, diverging=False):
-        for s, n in enumerate(result.shots):
-            fig, ax = plt.subplots(figsize=(6.4, 5.2), layout="constrained")
-            im = plot_matrix(ax, mean[s], std[s], row_labels=rows, col_labels=cols,
-                             title=f"{title}{noise_name}, {n} shots, {mode_title}",
-                             vmax=result.episode_seconds, diverging=diverging)
-            fig.colorbar(im, ax=ax, label="Δ duration (s)" if diverging else "duration (s)")
-            p = out / f"heatmap_{stem}_{n}shots.png"
-            fig.savefig(p, dpi=120)
-            plt.close(fig)
-            files["png"].append(p)
-        fig, axes = grid(len(result.shots))
-        for s, (n, ax) in enumerate(zip(result.shots, axes)):
-            im = plot_matrix(ax, mean[s], std[s], row_labels=rows, col_labels=cols,
-                             title=f"{n} shots", vmax=result.episode_seconds,
-                             diverging=diverging)
-            fig.colorbar(im, ax=ax, label="Δ duration (s)" if diverging else "duration (s)")
-        fig.suptitle(f"{title}{noise_name}: mean balancing duration ± std, {mode_title}")
-        p = out / f"heatmaps_{stem}.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        files["png"].append(p)
-
-    for m, c in cells.items():
-        mode = "mitigated" if m else "unmitigated"
-        for s, n in enumerate(result.shots):
-            p = out / f"table_{mode}_{n}shots.csv"
-            _write_table_csv(p, c["mean"][s], c["std"][s], rows, cols)
-            files["csv"].append(p)
-        panels(c["mean"], c["std"], "readout mitigation" if m else "no mitigation", mode)
-
-    if len(result.mitigate_modes) == 2:
-        diff = result.durations_s[:, :, 1] - result.durations_s[:, :, 0]  # (A, F, S, E)
-        ft = result.train_frequencies_hz
-        dm = np.zeros((len(result.shots), len(ft), len(cols)))
-        ds = np.zeros_like(dm)
-        for j, f in enumerate(ft):
-            x = np.transpose(diff[result.train_frequency_hz == f], (2, 1, 0, 3))
-            flat = x.reshape(x.shape[0], x.shape[1], -1)
-            dm[:, j], ds[:, j] = flat.mean(-1), flat.std(-1)
-        for s, n in enumerate(result.shots):
-            p = out / f"table_difference_{n}shots.csv"
-            _write_table_csv(p, dm[s], ds[s], rows, cols)
-            files["csv"].append(p)
-        panels(dm, ds, "mitigated − unmitigated", "difference", diverging=True)
-    return files
-
-
-def noise_from_cli(name: str, qubit: str | None) -> tuple[NoiseProfile, dict]:
-    """``(profile, info)`` for ``--noise``/``--qubit`` (errors list the valid values)."""
-    if name not in NOISE_PRESETS:
-        raise ValueError(f"unknown noise preset {name!r}; valid presets: "
-                         f"{', '.join(NOISE_PRESETS)}")
-    profile = NoiseProfile.from_name(name, qubit=qubit)
-    info = {"preset": name}
-    if name == "fake_adonis":
-        info["qubit"] = qubit or "QB3"
-    return profile, info

@@ -1,14 +1,13 @@
-"""qjax.transfer: batched inference equals the trainer's own evaluate, keys as documented,
-cells are the pooled statistics, outputs are written, bad input is refused.
+"""qjax.transfer: the batch is the one inference rollout (:func:`qjax.agents.evaluate`) with
+the documented keys, traced mitigation equals the static flag and a step-by-step reference
+built on the trainer's PQC estimator, cells are the pooled statistics, bad input is refused.
 
-The rollout's reference is :func:`qjax.agents.evaluate` (written independently for the
-trainer); the noise model's reference (qiskit-aer with IQMFakeAdonis) is in
+The noise model's reference (qiskit-aer with IQMFakeAdonis) is in
 tests/quantum/test_noise.py. Short episodes (1-2 s) keep the compilations small.
 """
 
 from __future__ import annotations
 
-import json
 import math
 
 import jax
@@ -17,18 +16,17 @@ import numpy as np
 import pytest
 
 from qjax.agents import TrainConfig, evaluate
-from qjax.env import CartPoleParams
+from qjax.env import CartPoleParams, encode_beta, reset, step
+from qjax.quantum import pqc_expval
 from qjax.quantum.noise import NoiseProfile
 from qjax.transfer import (
+    MAX_SHOTS,
     AgentBatch,
     check_frequencies,
     check_shot_counts,
-    episode_steps,
     make_batch_fn,
-    noise_from_cli,
     recipe_config,
     run_transfer,
-    write_outputs,
 )
 
 EPISODE_S = 2.0
@@ -58,29 +56,59 @@ NOISE = NoiseProfile.fake_adonis("QB3")
 
 @pytest.fixture(scope="module")
 def steps_fn(agents):
-    """``episode_steps`` jitted and vmapped over keys (one compilation for every test)."""
+    """``evaluate`` with a traced ``mitigate``, jitted and vmapped over keys (one compilation
+    for every test)."""
     env = CartPoleParams(frequency_hz=50.0, episode_seconds=EPISODE_S)
 
     def f(keys, params, mitigate, shots):
-        return jax.vmap(lambda k: episode_steps(k, params, mitigate, shots, actor=agents.actor,
-                                                env_params=env, noise=NOISE))(keys)
+        return jax.vmap(lambda k: evaluate(k, params, env, actor=agents.actor, shots=shots,
+                                           noise=NOISE, mitigate=mitigate))(keys)
 
     return env, jax.jit(f)
 
 
+def _reference_steps(key, params, actor, env, mitigate, shots):
+    """Steps survived, one decision at a time on the host, with the trainer's PQC estimator
+    (``pqc_expval``: N-shot estimate with its parameter-shift gradient) and the same key use
+    as the documented rollout (reset/run split, step t folds t, then PQC/action split)."""
+    k_reset, k_run = jax.random.split(key)
+    obs, state = reset(k_reset, env)
+    theta = params["params"]["theta"]
+
+    @jax.jit
+    def decide(k_t, obs, state):
+        k_pqc, k_act = jax.random.split(k_t)
+        z = pqc_expval(k_pqc, encode_beta(obs), theta, shots=shots, noise=NOISE,
+                       mitigate=mitigate)
+        logits = actor.apply(params, z, method="head")
+        action = jax.random.categorical(k_act, logits).astype(jnp.int32)
+        obs, state, _, term, trunc, _ = step(k_act, state, action, env)
+        return obs, state, term | trunc
+
+    for t in range(env.max_steps):
+        obs, state, done = decide(jax.random.fold_in(k_run, t), obs, state)
+        if bool(done):
+            return t + 1
+    return env.max_steps
+
+
 @pytest.mark.parametrize("mitigate", [False, True])
-def test_episode_steps_equals_trainer_evaluate(agents, steps_fn, mitigate):
+def test_traced_mitigation_equals_static_flag_and_reference(agents, steps_fn, mitigate):
     env, fn = steps_fn
     keys = jax.random.split(jax.random.key(3), 16)
-    ref_fn = jax.jit(jax.vmap(lambda k, p: evaluate(k, p, env, actor=agents.actor, shots=128,
-                                                    noise=NOISE, mitigate=mitigate),
-                              in_axes=(0, None)))
+    static_fn = jax.jit(jax.vmap(lambda k, p: evaluate(k, p, env, actor=agents.actor,
+                                                       shots=128, noise=NOISE,
+                                                       mitigate=mitigate),
+                                 in_axes=(0, None)))
     for a in (0, 3):
         p = _agent(agents, a)
-        ref = np.asarray(ref_fn(keys, p))
+        static = np.asarray(static_fn(keys, p))
         got = np.asarray(fn(keys, p, jnp.asarray(mitigate), jnp.asarray(128, jnp.uint32)))
-        np.testing.assert_array_equal(got, ref)
-        assert len(set(ref.tolist())) > 1  # the episodes do differ
+        np.testing.assert_array_equal(got, static)
+        assert len(set(static.tolist())) > 1  # the episodes do differ
+    ref = [_reference_steps(k, _agent(agents, 3), agents.actor, env, mitigate, 128)
+           for k in keys[:4]]
+    np.testing.assert_array_equal(got[:4], ref)
 
 
 def test_batch_uses_documented_keys_and_shares_them_across_modes(agents, steps_fn):
@@ -147,31 +175,6 @@ def test_mitigation_is_identity_without_readout_error(agents):
     np.testing.assert_array_equal(res.durations_s[:, :, 0], res.durations_s[:, :, 1])
 
 
-def test_write_outputs(result, tmp_path):
-    res = result
-    files = write_outputs(res, tmp_path, extra={"recipe": "test"})
-    names = {p.name for ps in files.values() for p in ps}
-    for mode in ("unmitigated", "mitigated", "difference"):
-        assert f"heatmaps_{mode}.png" in names
-        for n in (128, 1024):
-            assert f"heatmap_{mode}_{n}shots.png" in names
-            assert f"table_{mode}_{n}shots.csv" in names
-    for p in files["png"]:
-        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    table = (tmp_path / "table_unmitigated_1024shots.csv").read_text().splitlines()
-    assert table[0].split(",")[1:] == ["25", "50"]
-    c = res.cells(False)
-    assert table[2].split(",")[2] == f"{c['mean'][1, 1, 1]:.2f} ± {c['std'][1, 1, 1]:.2f}"
-    data = json.loads((tmp_path / "transfer.json").read_text())
-    assert data["recipe"] == "test" and data["noise"]["qubit"] == "QB3"
-    assert data["noise"]["t1_ns"] == 25000.0
-    npz = np.load(tmp_path / "durations.npz")
-    np.testing.assert_array_equal(npz["durations_s"], res.durations_s)
-    np.testing.assert_array_equal(npz["seeds"], res.seeds)
-    long = (tmp_path / "durations.csv").read_text().splitlines()
-    assert len(long) == 1 + 2 * 2 * 2 * 2  # header + modes x shots x f_train x f_inf
-
-
 def test_recipes():
     paper = recipe_config("paper", 100.0 / 3.0)
     assert (paper.model, paper.episodes, paper.shots) == ("hybrid_ps", 500, 4096)
@@ -206,12 +209,18 @@ def test_bad_shots_list_valid_values(bad):
         check_shot_counts(bad)
 
 
-def test_bad_noise_and_qubit():
-    with pytest.raises(ValueError, match="fake_adonis, vtt_q5, noiseless"):
-        noise_from_cli("ibm_kyiv", None)
-    with pytest.raises(ValueError, match="QB1, QB2, QB3, QB4, QB5"):
-        noise_from_cli("fake_adonis", "QB7")
-    assert noise_from_cli("fake_adonis", None)[1] == {"preset": "fake_adonis", "qubit": "QB3"}
+def test_shots_bounded_by_the_samplers_integer_type():
+    assert check_shot_counts([MAX_SHOTS]) == (2**32 - 1,)
+    for bad in ([2**32], ["1e12"], [1e12], [float("inf")]):
+        with pytest.raises(ValueError, match="2\\^32 - 1|positive integers"):
+            check_shot_counts(bad)
+
+
+def test_difference_cells_pair_episodes(result):
+    d = result.difference_cells()
+    paired = (result.durations_s[2:4, 0, 1, 1] - result.durations_s[2:4, 0, 0, 1]).reshape(-1)
+    assert d["mean"][1, 1, 0] == pytest.approx(paired.mean())
+    assert d["std"][1, 1, 0] == pytest.approx(paired.std())
 
 
 def test_run_transfer_refuses_bad_input(agents):

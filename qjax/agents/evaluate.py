@@ -4,7 +4,8 @@
 module and environment: ``jax.vmap`` it over agents (stacked params), episodes (keys) and
 shot counts (``shots`` is an array leaf, so sweeping it does not recompile). The noise
 profile is an ordinary argument too (a pytree with array leaves sweeps without
-recompiling).
+recompiling), and so is readout mitigation: ``mitigate`` may be a traced boolean, so the
+mitigated and the unmitigated policy run in one batch (the transfer study does).
 
 Actions are *sampled* from the softmax policy by default: that is the policy the paper's
 Algorithm 1 trains and the one the success criterion ("100 consecutive perfect
@@ -19,29 +20,46 @@ from jax import lax
 
 from qjax.env import CartPoleParams, encode_beta, reset, step
 from qjax.models import HybridActor
-from qjax.quantum import pqc_expval
+from qjax.quantum import estimate_from_prob_one, pqc_expval, prob_one
 
 __all__ = ["actor_logits", "evaluate", "make_policy"]
 
 
 def actor_logits(key: jax.Array, actor, actor_params, obs: jax.Array, *, shots=None,
-                 noise=None, mitigate: bool = False, override_pqc: bool = False):
+                 noise=None, mitigate=False, override_pqc: bool = False):
     """Logits ``(..., 2)`` of ``actor`` at ``obs (..., 4)``.
 
     For a hybrid actor with ``override_pqc=True`` the PQC runs with the given ``shots``
     (None = exact; an int or a traced array) and ``noise`` instead of the module's own
-    :class:`~qjax.models.PQCConfig`, then the classical head is applied.
+    :class:`~qjax.models.PQCConfig`, then the classical head is applied. With shots the
+    estimate is ``1 - 2 k/N`` of ``k ~ Binomial(N, P(read 1))`` (no gradient path: this is
+    inference), mitigated where ``mitigate`` (a bool or a traced bool scalar) holds.
+
+    Args:
+        key: PRNG key of the PQC's shots (and of the actor's own sampling).
+        actor: the actor module.
+        actor_params: flax variables of ``actor``.
+        obs: ``(..., 4)`` CartPole observations.
+        shots, noise, mitigate: the PQC mode with ``override_pqc``; without ``noise`` there
+            is no readout confusion to invert and ``mitigate`` must be False or traced.
+        override_pqc: use ``shots``/``noise``/``mitigate`` rather than the module's config.
     """
     if override_pqc and isinstance(actor, HybridActor):
         theta = actor_params["params"]["theta"]
-        z = pqc_expval(key, encode_beta(obs), theta, shots=shots, noise=noise,
-                       mitigate=mitigate)
+        beta = encode_beta(obs)
+        if noise is None and not isinstance(mitigate, bool):
+            mitigate = False  # a traced flag over an ideal circuit changes nothing
+        if shots is None:
+            z = pqc_expval(None, beta, theta, noise=noise, mitigate=mitigate)
+        else:
+            z = estimate_from_prob_one(key, prob_one(beta, theta, noise), shots, noise,
+                                       mitigate=mitigate)
         return actor.apply(actor_params, z, method="head")
     return actor.apply(actor_params, obs, key)
 
 
 def evaluate(key: jax.Array, actor_params, env_params: CartPoleParams | None = None, *,
-             actor, shots=None, noise=None, mitigate: bool = False, greedy: bool = False,
+             actor, shots=None, noise=None, mitigate=False, greedy: bool = False,
              override_pqc: bool = True) -> jax.Array:
     """Steps survived in one inference episode (no parameter updates).
 
@@ -53,7 +71,9 @@ def evaluate(key: jax.Array, actor_params, env_params: CartPoleParams | None = N
         shots: for a hybrid actor, shots per PQC evaluation: None = exact <Z>, else a
             positive integer or an integer-valued array (traced: no recompile per value).
         noise: device-noise profile of the PQC (or None).
-        mitigate: readout mitigation with ``noise``.
+        mitigate: readout mitigation with ``noise``: a bool, or a traced bool scalar so that
+            mitigated and unmitigated episodes share one batch (and, with the same key, the
+            same reset states and shot draws up to the first decision they disagree on).
         greedy: arg-max actions instead of sampling.
         override_pqc: use ``shots``/``noise`` above (default) rather than the PQC config
             the actor module was built with.

@@ -80,23 +80,26 @@ def estimate_from_prob_one(key: jax.Array, p_one: jax.Array, shots, noise=None, 
     sampler's, drawn ahead (:func:`qjax.quantum.sampling.binomial_uniforms` of ``key``)."""
     p = jnp.asarray(p_one)
     k = sample_counts(key, p, shots, uniforms=uniforms)
-    p_hat = k / jnp.asarray(shots, p.dtype)
-    if mitigate:
-        if noise is None:
-            raise ValueError("readout mitigation needs a noise profile")
-        from qjax.quantum import noise as _noise
-
-        p_hat = _noise.mitigate_prob_one(p_hat, noise)
+    p_hat = _mitigated(k / jnp.asarray(shots, p.dtype), noise, mitigate)
     return jnp.clip(1.0 - 2.0 * p_hat, -1.0, 1.0)
+
+
+def _mitigated(p: jax.Array, noise, mitigate) -> jax.Array:
+    """``p`` with the readout confusion inverted where ``mitigate`` (a bool, or a traced
+    bool scalar: both modes in one batch) holds."""
+    if isinstance(mitigate, bool | np.bool_) and not mitigate:
+        return p
+    if noise is None:
+        raise ValueError("readout mitigation needs a noise profile")
+    from qjax.quantum import noise as _noise
+
+    p_mit = _noise.mitigate_prob_one(p, noise)
+    return p_mit if isinstance(mitigate, bool | np.bool_) else jnp.where(mitigate, p_mit, p)
 
 
 def measured_expval(beta, theta, noise=None, *, mitigate: bool = False) -> jax.Array:
     """The infinite-shot limit of the estimator: ``1 - 2 P(read 1)`` (mitigated if asked)."""
-    p = prob_one(beta, theta, noise)
-    if mitigate:
-        from qjax.quantum import noise as _noise
-
-        p = _noise.mitigate_prob_one(p, noise)
+    p = _mitigated(prob_one(beta, theta, noise), noise, mitigate)
     return jnp.clip(1.0 - 2.0 * p, -1.0, 1.0)
 
 

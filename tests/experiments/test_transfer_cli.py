@@ -1,11 +1,18 @@
 """The transfer-matrix CLI on a tiny config: outputs, checkpoint reuse, bad input refused
-before any work."""
+before any work; the tables and figures written from a result."""
 
 import json
 
+import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from experiments import transfer_matrix
+from experiments.transfer_matrix import noise_from_cli, write_outputs
+from qjax.agents import TrainConfig
+from qjax.quantum.noise import NoiseProfile
+from qjax.transfer import AgentBatch, run_transfer
 
 # one f_train (one training compilation), two f_inf, two shot counts
 TINY = ["--seeds", "2", "--episodes", "2", "--episode-seconds", "1", "--train-frequencies",
@@ -84,3 +91,55 @@ def test_bad_flags_are_argparse_errors(argv, capsys):
     with pytest.raises(SystemExit) as e:
         transfer_matrix.parse_args(argv)
     assert e.value.code == 2
+
+
+@pytest.fixture(scope="module")
+def result():
+    """A mitigated run of four fixed (untrained) actors at two f_inf and two shot counts."""
+    cfg = TrainConfig(model="hybrid_ps", frequency_hz=50.0, episodes=10, shots=64,
+                      solve_window=10)
+    actor, _ = cfg.make_models()
+    params = [actor.init(jax.random.key(s), jnp.zeros(4), jax.random.key(0)) for s in range(4)]
+    agents = AgentBatch(actor=actor, actor_params=jax.tree.map(lambda *x: jnp.stack(x), *params),
+                        train_frequency_hz=np.array([25.0, 25.0, 50.0, 50.0]),
+                        seeds=np.array([0, 1, 0, 1]), solved_episode=np.full(4, -1))
+    return run_transfer(jax.random.key(0), agents, inference_frequencies_hz=[25, 50],
+                        shots=[128, 1024], episodes=2, noise=NoiseProfile.fake_adonis("QB3"),
+                        mitigate=True, episode_seconds=1.0,
+                        noise_info={"preset": "fake_adonis", "qubit": "QB3"}, progress=False)
+
+
+def test_write_outputs(result, tmp_path):
+    res = result
+    files = write_outputs(res, tmp_path, extra={"recipe": "test"})
+    names = {p.name for ps in files.values() for p in ps}
+    for mode in ("unmitigated", "mitigated", "difference"):
+        assert f"heatmaps_{mode}.png" in names
+        for n in (128, 1024):
+            assert f"heatmap_{mode}_{n}shots.png" in names
+            assert f"table_{mode}_{n}shots.csv" in names
+    for p in files["png"]:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = (tmp_path / "table_unmitigated_1024shots.csv").read_text().splitlines()
+    assert table[0].split(",")[1:] == ["25", "50"]
+    c = res.cells(False)
+    assert table[2].split(",")[2] == f"{c['mean'][1, 1, 1]:.2f} ± {c['std'][1, 1, 1]:.2f}"
+    data = json.loads((tmp_path / "transfer.json").read_text())
+    assert data["recipe"] == "test" and data["noise"]["qubit"] == "QB3"
+    assert data["noise"]["t1_ns"] == 25000.0
+    npz = np.load(tmp_path / "durations.npz")
+    np.testing.assert_array_equal(npz["durations_s"], res.durations_s)
+    np.testing.assert_array_equal(npz["seeds"], res.seeds)
+    long = (tmp_path / "durations.csv").read_text().splitlines()
+    assert len(long) == 1 + 2 * 2 * 2 * 2  # header + modes x shots x f_train x f_inf
+    diff = (tmp_path / "table_difference_128shots.csv").read_text().splitlines()
+    dc = res.difference_cells()
+    assert diff[1].split(",")[1] == f"{dc['mean'][0, 0, 0]:.2f} ± {dc['std'][0, 0, 0]:.2f}"
+
+
+def test_bad_noise_and_qubit():
+    with pytest.raises(ValueError, match="fake_adonis, vtt_q5, noiseless"):
+        noise_from_cli("ibm_kyiv", None)
+    with pytest.raises(ValueError, match="QB1, QB2, QB3, QB4, QB5"):
+        noise_from_cli("fake_adonis", "QB7")
+    assert noise_from_cli("fake_adonis", None)[1] == {"preset": "fake_adonis", "qubit": "QB3"}
