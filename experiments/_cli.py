@@ -12,8 +12,9 @@ import argparse
 
 from qjax import validate
 
-__all__ = ["add_shard_flags", "arg", "mesh_from_args", "number", "positive_float",
-           "positive_int", "seeds"]
+__all__ = ["MAX_SEED_COUNT", "add_shard_flags", "arg", "check_memory", "mesh_from_args",
+           "number", "physical_memory_bytes", "positive_float", "positive_int", "seeds",
+           "training_memory_bytes"]
 
 
 def arg(check, name: str, **limits):
@@ -111,3 +112,51 @@ def mesh_from_args(args: argparse.Namespace):
         return None
     return parallel.seed_mesh(None if shard == 0 else shard, local=True)
 
+
+
+# ------------------------------------------------------------------------- memory
+
+#: Bytes per agent of a training batch: ~40 per parameter (parameters, both Adam moments
+#: and the update's copies), ~512 per step of an episode (the trajectory and its block
+#: sums) and 12 per episode (the returns, on the host and filled); measured peak RSS of
+#: 8 vs 1024 agents on CPU: classical 2.4 MB, hybrid_ps 0.28 MB per agent at 500 steps.
+_BYTES_PER_PARAM, _BYTES_PER_STEP, _BYTES_PER_EPISODE = 40, 512, 12
+_BASE_BYTES = 1 << 30  # the process with JAX, XLA and the compiled programs
+
+
+def training_memory_bytes(configs, n_agents: int) -> int:
+    """Estimated peak memory (bytes) of training ``n_agents`` agents of each config in
+    ``configs`` one config after another (the largest batch counts)."""
+    import jax
+    import jax.numpy as jnp
+
+    worst = 0
+    for c in configs:
+        actor, critic = c.make_models()
+        n_params = 0
+        for module in (actor, critic):
+            shapes = jax.eval_shape(module.init, jax.random.key(0), jnp.zeros((4,)),
+                                    jax.random.key(0))
+            n_params += sum(int(x.size) for x in jax.tree.leaves(shapes))
+        per_agent = (_BYTES_PER_PARAM * n_params + _BYTES_PER_STEP * c.max_steps
+                     + _BYTES_PER_EPISODE * c.episodes)
+        worst = max(worst, per_agent * n_agents)
+    return _BASE_BYTES + worst
+
+
+def physical_memory_bytes() -> int:
+    """This machine's RAM in bytes."""
+    import os
+
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_memory(configs, n_agents: int) -> None:
+    """Refuse (``ValueError``, saying the estimate) a run that cannot fit in this machine's
+    memory."""
+    need, have = training_memory_bytes(configs, n_agents), physical_memory_bytes()
+    if need > have:
+        raise ValueError(f"training {n_agents} agents needs an estimated {need / 2**30:.1f} GiB "
+                         f"of memory, this machine has {have / 2**30:.1f} GiB: use fewer "
+                         "--seeds (or fewer --episodes / steps per episode), or shard the "
+                         "seeds over hosts")

@@ -20,14 +20,16 @@ import csv
 import json
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import jax
 import numpy as np
 
 from experiments import _cli
-from qjax import parallel
+from qjax import parallel, validate
 from qjax.agents import CheckpointError, TrainConfig, check_run_dir, train, train_batch
+from qjax.agents.checkpoint import CheckpointWarning, discard_run, run_status
 from qjax.env import paper_frequency
 from qjax.models import MODEL_NAMES
 from qjax.quantum.sampling import MAX_N
@@ -213,37 +215,61 @@ def _models(text: str) -> list[str]:
     return models
 
 
+#: Flags of a training run and their defaults (parsed as None first, so that ``--tune``,
+#: which runs a fixed procedure, can refuse them when given).
+RUN_DEFAULTS = {"seeds": list(range(50)), "models": list(MODEL_NAMES), "episodes": 1500,
+                "episode_seconds": 10.0, "shots": 1024}
+#: What ``--tune`` does not take (it trains its own grid, seeds and episode budget).
+TUNE_REFUSES = ("seeds", "models", "episodes", "episode_seconds", "shots", "actor_lr",
+                "critic_lr", "resume", "overwrite", "shard", "coordinator")
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m experiments.ensemble", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seeds", type=_cli.seeds, default=list(range(50)),
+    p.add_argument("--seeds", type=_cli.seeds, default=None,
                    help="N (seeds 0..N-1) or a comma list (default 50)")
-    p.add_argument("--models", type=_models, default=list(MODEL_NAMES),
+    p.add_argument("--models", type=_models, default=None,
                    help=f"comma list of {', '.join(MODEL_NAMES)} (default all)")
     p.add_argument("--episodes", type=_cli.positive_int("--episodes", hi=INT32_MAX),
-                   default=1500,
-                   help="episode cap (default 1500)")
+                   default=None, help="episode cap (default 1500)")
     p.add_argument("--frequency", type=_cli.positive_float("--frequency"), default=50.0,
                    help="control frequency in Hz (default 50; 33 means 100/3)")
     p.add_argument("--episode-seconds", type=_cli.positive_float("--episode-seconds"),
-                   default=10.0, help="simulated seconds per episode (default 10)")
-    p.add_argument("--shots", type=_cli.positive_int("--shots", hi=MAX_N), default=1024,
-                   help="shots per circuit for hybrid_ps (default 1024)")
+                   default=None, help="simulated seconds per episode (default 10)")
+    p.add_argument("--shots", type=_cli.positive_int("--shots", hi=MAX_N), default=None,
+                   help=f"shots per circuit for hybrid_ps (default 1024, at most {MAX_N})")
     p.add_argument("--actor-lr", type=_cli.positive_float("--actor-lr"), default=None,
                    help="override the tuned actor learning rate (all models)")
     p.add_argument("--critic-lr", type=_cli.positive_float("--critic-lr"), default=None,
                    help="override the tuned critic learning rate (all models)")
-    p.add_argument("--chunk", type=_cli.positive_int("--chunk"), default=25,
+    p.add_argument("--chunk", type=_cli.positive_int("--chunk", hi=INT32_MAX), default=25,
                    help="episodes per jitted chunk / checkpoint (default 25)")
     p.add_argument("--out", type=Path, default=Path("runs/ensemble"),
                    help="output directory (default runs/ensemble)")
     p.add_argument("--resume", action="store_true",
                    help="continue from the checkpoints in --out")
+    p.add_argument("--overwrite", action="store_true",
+                   help="discard the checkpoints of a run already in --out and start over")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--tune", action="store_true",
-                   help="run the hyperparameter procedure instead (writes tuning.json)")
+                   help="run the hyperparameter procedure instead (writes tuning.json; takes "
+                        "only --frequency, --chunk, --out, --no-progress)")
     _cli.add_shard_flags(p)
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.tune:
+        given = [f"--{k.replace('_', '-')}" for k in TUNE_REFUSES
+                 if getattr(args, k) not in (None, False)]
+        if given:
+            p.error(f"--tune runs the fixed tuning procedure (seeds {TUNING_SEEDS[0]}-"
+                    f"{TUNING_SEEDS[-1]}, {TUNING_EPISODES} episodes, classical and "
+                    f"hybrid_exact): it does not take {', '.join(given)}")
+    if args.resume and args.overwrite:
+        p.error("--resume continues the run in --out and --overwrite discards it: give one")
+    for k, v in RUN_DEFAULTS.items():
+        if getattr(args, k) is None:
+            setattr(args, k, v)
+    return args
 
 
 def make_config(model: str, args: argparse.Namespace, tuned: dict | None = None) -> TrainConfig:
@@ -265,7 +291,6 @@ def tune(args: argparse.Namespace) -> dict:
     point with the lowest mean episodes-to-solve (unsolved counted as the budget), ties
     broken by the higher mean return over the budget."""
     out = args.out
-    out.mkdir(parents=True, exist_ok=True)
     record = {"grid": TUNING_GRID, "fixed": TUNING_FIXED, "seeds": TUNING_SEEDS,
               "episodes": TUNING_EPISODES, "frequency_hz": paper_frequency(args.frequency),
               "rule": "min mean episodes-to-solve (unsolved = budget); tie: max mean return",
@@ -435,51 +460,107 @@ def plot_figures(out: Path, results: dict) -> None:
     plt.close(fig)
 
 
+def prepare_run_dir(d: Path, config: TrainConfig, seeds, *, resume: bool,
+                    overwrite: bool) -> None:
+    """Refuse to train into ``d`` what would silently discard or mix runs.
+
+    A run already in ``d`` (complete or interrupted) is continued only with ``resume`` and
+    discarded only with ``overwrite``; a different run is refused unless ``overwrite``.
+    """
+    status = run_status(d)
+    if status is None:
+        check_run_dir(d, config, seeds)  # also refuses orphaned checkpoints
+        return
+    if overwrite:
+        discard_run(d)
+        return
+    try:
+        check_run_dir(d, config, seeds)
+    except CheckpointError as e:
+        raise CheckpointError(f"{e}, or add --overwrite to discard it") from None
+    if resume:
+        return
+    if status.complete:
+        raise CheckpointError(f"{d} holds a completed run ({status.episodes_done} episodes): "
+                              "add --resume to reuse it, or --overwrite to train it again")
+    raise CheckpointError(f"{d} holds an interrupted run at episode {status.episodes_done} "
+                          f"of {status.episodes_total}: add --resume, or --overwrite to "
+                          "discard it")
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
+    try:
+        validate.writable_dir(args.out, "--out")
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if args.tune:
         tune(args)
         return 0
     try:
         mesh = _cli.mesh_from_args(args)  # joins a jax.distributed job first, if asked
         configs = {m: make_config(m, args) for m in args.models}
+        # this process's agents (a multi-process run splits them over the processes)
+        _cli.check_memory(list(configs.values()), -(-len(args.seeds) // jax.process_count()))
         # refuse a different run before any training (a sharded run records its padded seeds)
         dir_seeds = (parallel.pad_seeds(args.seeds, mesh.devices.size)[0]
                      if mesh is not None else args.seeds)
         for m, c in configs.items():
             if jax.process_count() == 1:
-                check_run_dir(args.out / m, c, dir_seeds)
+                prepare_run_dir(args.out / m, c, dir_seeds, resume=args.resume,
+                                overwrite=args.overwrite)
     except (ValueError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    results, wall = {}, {}
-    multi_process = jax.process_count() > 1
-    writer = jax.process_index() == 0  # every process holds the gathered result
-    t_all = time.perf_counter()
-    for m, c in configs.items():
-        t0 = time.perf_counter()
-        kw = {"resume": args.resume, "progress": writer and not args.no_progress,
-              "chunk_episodes": args.chunk, "desc": m}
-        if multi_process:  # each process trains its share; checkpoints per process
-            results[m] = parallel.train_distributed(
-                c, args.seeds, out_dir=args.out / m / f"process_{jax.process_index()}", **kw)
-        elif mesh is not None:
-            results[m] = parallel.train_sharded(c, args.seeds, mesh=mesh,
-                                                out_dir=args.out / m, **kw)
-        else:
-            results[m] = train(c, args.seeds, out_dir=args.out / m, **kw)
-        wall[m] = time.perf_counter() - t0
-        sm = results[m].summary()
-        print(f"[{m}] solved {sm['n_solved']}/{sm['n_seeds']}, episodes to solve "
-              f"{_fmt(sm['mean_episodes_to_solve'], sm['std_episodes_to_solve'])}, "
-              f"{wall[m]:.0f} s", flush=True)
-    if not writer:
+    model = None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", CheckpointWarning)
+            warnings.showwarning = _one_line_warning
+            results, wall, t_all = {}, {}, time.perf_counter()
+            for model, c in configs.items():
+                results[model], wall[model] = _train_model(model, c, args, mesh)
+    except KeyboardInterrupt:
+        status = run_status(args.out / model) if model is not None else None
+        done = status.episodes_done if status is not None else 0
+        print(f"\ninterrupted at episode {done} ({model}); rerun with --resume",
+              file=sys.stderr, flush=True)
+        return 130
+    except CheckpointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if jax.process_index() != 0:  # every process holds the gathered result; one writes
         return 0
     table = write_outputs(args.out, results, configs, wall, args.seeds)
     print()
     print(table)
     print(f"total wall time {time.perf_counter() - t_all:.0f} s; wrote {args.out}")
     return 0
+
+
+def _train_model(m: str, c: TrainConfig, args: argparse.Namespace, mesh):
+    """Train one model's seeds (one process, sharded, or this process's share)."""
+    t0 = time.perf_counter()
+    kw = {"resume": args.resume, "progress": jax.process_index() == 0 and not args.no_progress,
+          "chunk_episodes": args.chunk, "desc": m}
+    if jax.process_count() > 1:  # each process trains its share; checkpoints per process
+        result = parallel.train_distributed(
+            c, args.seeds, out_dir=args.out / m / f"process_{jax.process_index()}", **kw)
+    elif mesh is not None:
+        result = parallel.train_sharded(c, args.seeds, mesh=mesh, out_dir=args.out / m, **kw)
+    else:
+        result = train(c, args.seeds, out_dir=args.out / m, **kw)
+    wall = time.perf_counter() - t0
+    sm = result.summary()
+    print(f"[{m}] solved {sm['n_solved']}/{sm['n_seeds']}, episodes to solve "
+          f"{_fmt(sm['mean_episodes_to_solve'], sm['std_episodes_to_solve'])}, "
+          f"{wall:.0f} s", flush=True)
+    return result, wall
 
 
 if __name__ == "__main__":

@@ -6,17 +6,30 @@ agent can be rebuilt from disk alone, without the training code)::
     out_dir/
       run.json                 configs + seeds of the run (a different run is refused)
       state/<episodes>/        orbax CheckpointManager: batched TrainState + returns so far
+        qjax_manifest.json     size and SHA-256 of every file above, written after the save
       agents/seed_<s>/
         params/                orbax StandardCheckpointer: {"actor": ..., "critic": ...}
         config.json            TrainConfig.to_dict()
         meta.json              {"seed", "solved_episode", "format"}
+        qjax_manifest.json     size and SHA-256 of every file above
+
+Integrity: a checkpoint counts only once its manifest is written, after orbax has committed
+the save; anything it lists that is missing, resized or changed (a bit flip, a truncation)
+makes the checkpoint corrupt. :func:`restore_chunk` verifies before restoring: it falls back
+to the newest intact chunk (with a :class:`CheckpointWarning`) and refuses
+(:class:`CheckpointError`, naming the file) when none is intact; it rewrites missing or
+corrupt agent checkpoints from the chunk state. Orbax's partial ``*.orbax-checkpoint-tmp*``
+directories (a save cut short) are removed before a resume.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import os
 import shutil
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -30,13 +43,18 @@ from qjax.agents.config import TrainConfig
 __all__ = [
     "AgentCheckpoint",
     "CheckpointError",
+    "CheckpointWarning",
+    "RunStatus",
     "agent_dir",
     "check_run_dir",
+    "discard_run",
     "load_agent",
     "restore_chunk",
+    "run_status",
     "save_checkpoint",
     "save_chunk",
     "start_run_dir",
+    "verify_manifest",
 ]
 
 FORMAT = 1
@@ -44,6 +62,69 @@ FORMAT = 1
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, corrupted, or belongs to a different run."""
+
+
+class CheckpointWarning(UserWarning):
+    """A resume that skipped a corrupt chunk or rewrote an agent checkpoint."""
+
+
+MANIFEST = "qjax_manifest.json"
+_TMP_MARK = ".orbax-checkpoint-tmp"
+_HASH_BLOCK = 1 << 20
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(_HASH_BLOCK):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _write_manifest(d: Path) -> None:
+    """List every file under ``d`` with its size and SHA-256; written last, atomically."""
+    files = {}
+    for f in sorted(p for p in d.rglob("*") if p.is_file() and p.name != MANIFEST):
+        files[f.relative_to(d).as_posix()] = {"size": f.stat().st_size, "sha256": _sha256(f)}
+    tmp = d / (MANIFEST + ".tmp")
+    tmp.write_text(json.dumps({"format": FORMAT, "files": files}, indent=1))
+    os.replace(tmp, d / MANIFEST)
+
+
+def verify_manifest(d) -> str | None:
+    """``None`` if the checkpoint directory ``d`` matches its manifest, else what is wrong
+    (one line naming the file)."""
+    d = Path(d)
+    path = d / MANIFEST
+    if not path.is_file():
+        return f"{path} is missing (the save did not finish)"
+    try:
+        files = json.loads(path.read_text())["files"]
+        items = [(str(k), int(v["size"]), str(v["sha256"])) for k, v in files.items()]
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        return f"{path} is unreadable ({type(e).__name__})"
+    if not items:
+        return f"{path} lists no files"
+    for rel, size, digest in items:
+        f = d / rel
+        if not f.is_file():
+            return f"{f} is missing"
+        if f.stat().st_size != size:
+            return f"{f} has {f.stat().st_size} bytes, expected {size} (truncated or altered)"
+        if _sha256(f) != digest:
+            return f"{f} does not match its checksum (altered or corrupted)"
+    return None
+
+
+def _remove_partial_saves(d: Path) -> None:
+    """Delete orbax's ``*.orbax-checkpoint-tmp*`` directories (saves cut short) under ``d``."""
+    if not d.is_dir():
+        return
+    for p in sorted(d.rglob(f"*{_TMP_MARK}*"), key=lambda p: -len(p.parts)):
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        elif p.exists():
+            p.unlink()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,6 +168,7 @@ def save_checkpoint(out_dir, *, seed: int, config: TrainConfig, actor_params, cr
     (d / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
     (d / "meta.json").write_text(json.dumps(
         {"seed": int(seed), "solved_episode": int(solved_episode), "format": FORMAT}))
+    _write_manifest(d)
     return d
 
 
@@ -94,13 +176,20 @@ def load_agent(out_dir, seed: int) -> AgentCheckpoint:
     """Restore the agent of ``seed`` from a run directory (or from ``agents/seed_<s>``'s
     parent run directory).
 
+    The directory is checked against its manifest first, and its ``config.json`` is read
+    as data (a noise profile it names must be one of qjax's; nothing it says is imported).
+
     Raises:
-        CheckpointError: missing or unreadable files.
+        CheckpointError: missing, altered or unreadable files, or a config that is not
+            qjax's.
     """
     d = agent_dir(out_dir, seed)
     if not d.is_dir():
         raise CheckpointError(f"no checkpoint for seed {seed} under {_abs(out_dir)} "
                               f"(expected {d})")
+    problem = verify_manifest(d)
+    if problem is not None:
+        raise CheckpointError(f"checkpoint {d} is corrupted: {problem}")
     try:
         config = TrainConfig.from_dict(json.loads((d / "config.json").read_text()))
         meta = json.loads((d / "meta.json").read_text())
@@ -193,6 +282,60 @@ def start_run_dir(out_dir, configs: Sequence[TrainConfig], seeds: Sequence[int])
     (d / "run.json").write_text(json.dumps(_run_record(configs, seeds), indent=2))
 
 
+def discard_run(out_dir) -> None:
+    """Delete the run in ``out_dir`` (``run.json``, ``state/``, ``agents/``); other files
+    stay."""
+    d = _abs(out_dir)
+    for sub in ("state", "agents"):
+        if (d / sub).exists():
+            shutil.rmtree(d / sub)
+    if (d / "run.json").exists():
+        (d / "run.json").unlink()
+
+
+@dataclasses.dataclass(frozen=True)
+class RunStatus:
+    """How far the run stored in a directory got.
+
+    Attributes:
+        episodes_done: episodes of the newest intact chunk checkpoint (0: none yet).
+        episodes_total: the run's episode cap.
+        complete: the run finished (the cap, or every agent solved).
+    """
+
+    episodes_done: int
+    episodes_total: int
+    complete: bool
+
+
+def run_status(out_dir) -> RunStatus | None:
+    """The :class:`RunStatus` of the run in ``out_dir``, or ``None`` if it holds none."""
+    d = _abs(out_dir)
+    if not (d / "run.json").is_file() and not _steps(d / "state"):
+        return None
+    try:
+        total = int(json.loads((d / "run.json").read_text())["configs"][0]["episodes"])
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        total = 0
+    for step in _steps(d / "state"):
+        if verify_manifest(d / "state" / str(step)) is None:
+            try:
+                meta = json.loads((d / "state" / str(step) / "meta" / "metadata").read_text())
+            except (OSError, ValueError):
+                meta = {}
+            return RunStatus(episodes_done=step, episodes_total=total,
+                             complete=bool(meta.get("complete", step >= total)))
+    return RunStatus(episodes_done=0, episodes_total=total, complete=False)
+
+
+def _steps(state_dir: Path) -> list[int]:
+    """Committed step directories under ``state/``, newest first."""
+    if not state_dir.is_dir():
+        return []
+    return sorted((int(p.name) for p in state_dir.iterdir() if p.is_dir() and p.name.isdigit()),
+                  reverse=True)
+
+
 def _manager(out_dir) -> ocp.CheckpointManager:
     return ocp.CheckpointManager(
         _abs(out_dir) / "state",
@@ -201,9 +344,12 @@ def _manager(out_dir) -> ocp.CheckpointManager:
 
 
 def save_chunk(out_dir, state, returns: np.ndarray, saved: np.ndarray) -> None:
-    """Checkpoint the batched train state after a chunk (step = episodes played)."""
+    """Checkpoint the batched train state after a chunk (step = episodes played), then
+    write its manifest (the checkpoint counts from then on)."""
     leaves = jax.tree.leaves(state)
     episodes = int(np.max(np.asarray(state.episode)))
+    complete = episodes >= np.shape(returns)[1] or bool(
+        np.all(np.asarray(state.solved_episode) >= 0))
     arrays = {f"leaf_{i:04d}": np.asarray(x) for i, x in enumerate(leaves)}
     arrays["returns"] = np.asarray(returns)
     arrays["saved"] = np.asarray(saved)
@@ -211,55 +357,110 @@ def save_chunk(out_dir, state, returns: np.ndarray, saved: np.ndarray) -> None:
     mngr.save(episodes, args=ocp.args.Composite(
         arrays=ocp.args.StandardSave(arrays),
         meta=ocp.args.JsonSave({"episodes": episodes, "n_leaves": len(leaves),
-                                "format": FORMAT})), force=True)
+                                "complete": complete, "format": FORMAT})), force=True)
     mngr.wait_until_finished()
     mngr.close()
+    _write_manifest(_abs(out_dir) / "state" / str(episodes))
+
+
+def _intact_step(state_dir: Path) -> int | None:
+    """The newest step that matches its manifest; newer corrupt ones are deleted with a
+    warning. Raises ``CheckpointError`` when steps exist but none is intact."""
+    steps = _steps(state_dir)
+    bad = []
+    for step in steps:
+        problem = verify_manifest(state_dir / str(step))
+        if problem is None:
+            for b, why in bad:
+                warnings.warn(f"chunk checkpoint {state_dir / str(b)} is unusable ({why}); "
+                              f"resuming from episode {step} instead", CheckpointWarning,
+                              stacklevel=3)
+                shutil.rmtree(state_dir / str(b))
+            return step
+        bad.append((step, problem))
+    if bad:
+        raise CheckpointError(f"no intact chunk checkpoint to resume from: {bad[0][1]}; "
+                              "rerun with --overwrite to start over")
+    return None
 
 
 def restore_chunk(out_dir, template_state):
-    """The last chunk checkpoint as ``(state, returns, saved)``, or None if there is none.
+    """The newest intact chunk checkpoint as ``(state, returns, saved)``, or None if there
+    is none.
 
     ``template_state`` is a freshly initialised batched state of the same run (gives the
-    tree structure, shapes and dtypes).
+    tree structure, shapes and dtypes). Every chunk is verified against its manifest
+    before orbax reads it; a newer corrupt chunk is skipped (deleted, with a
+    :class:`CheckpointWarning`). The agent checkpoints the restored state records as
+    written are verified too and rewritten from the state where missing or corrupt.
 
     Raises:
-        CheckpointError: the checkpoint is corrupted or does not fit the run.
+        CheckpointError: no chunk is intact (the message names the file), or the
+            checkpoint does not fit the run.
     """
-    state_dir = _abs(out_dir) / "state"
+    d = _abs(out_dir)
+    state_dir = d / "state"
+    _remove_partial_saves(state_dir)
+    _remove_partial_saves(d / "agents")
     if not state_dir.exists():
         return None
+    step = _intact_step(state_dir)
+    if step is None:
+        return None
+    leaves, treedef = jax.tree.flatten(template_state)
+    n = len(leaves)
+    where = state_dir / str(step)
     mngr = _manager(out_dir)
     try:
-        step = mngr.latest_step()
-        if step is None:
-            return None
-        leaves, treedef = jax.tree.flatten(template_state)
-        n = len(leaves)
-        abstract = {f"leaf_{i:04d}": jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype)
-                    for i, x in enumerate(leaves)}
-        try:
-            meta = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
-            meta = meta["meta"]
-            if meta.get("n_leaves") != n:
-                raise CheckpointError(f"chunk checkpoint {state_dir / str(step)} does not fit "
-                                      f"this run ({meta.get('n_leaves')} leaves, expected {n})")
-            returns_shape = None
-            restored = mngr.restore(step, args=ocp.args.Composite(
-                arrays=ocp.args.StandardRestore()))["arrays"]
-            for k, a in abstract.items():
-                if k not in restored or tuple(np.shape(restored[k])) != a.shape:
-                    raise CheckpointError(f"chunk checkpoint {state_dir / str(step)}: {k} "
-                                          "missing or of the wrong shape")
-            returns_shape = np.shape(restored["returns"])
-        except CheckpointError:
-            raise
-        except Exception as e:
-            raise CheckpointError(f"chunk checkpoint {state_dir / str(step)} is corrupted or "
-                                  f"unreadable: {type(e).__name__}: {e}") from e
+        meta = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+        if meta.get("n_leaves") != n:
+            raise CheckpointError(f"chunk checkpoint {where} does not fit this run "
+                                  f"({meta.get('n_leaves')} leaves, expected {n})")
+        restored = mngr.restore(step, args=ocp.args.Composite(
+            arrays=ocp.args.StandardRestore()))["arrays"]
+    except CheckpointError:
+        raise
+    except Exception as e:
+        raise CheckpointError(f"chunk checkpoint {where} is unreadable: "
+                              f"{type(e).__name__}: {str(e).splitlines()[0][:200]}") from e
     finally:
         mngr.close()
+    for i, x in enumerate(leaves):
+        k = f"leaf_{i:04d}"
+        if k not in restored or tuple(np.shape(restored[k])) != tuple(np.shape(x)):
+            raise CheckpointError(f"chunk checkpoint {where}: {k} missing or of the wrong "
+                                  "shape")
     new_leaves = [np.asarray(restored[f"leaf_{i:04d}"]).astype(np.asarray(x).dtype)
                   for i, x in enumerate(leaves)]
     state = jax.tree.unflatten(treedef, [jax.numpy.asarray(x) for x in new_leaves])
-    del returns_shape
-    return state, np.asarray(restored["returns"]), np.asarray(restored["saved"]).astype(bool)
+    saved = np.asarray(restored["saved"]).astype(bool)
+    _repair_agents(d, state, saved)
+    return state, np.asarray(restored["returns"]), saved
+
+
+def _repair_agents(d: Path, state, saved: np.ndarray) -> None:
+    """Rewrite, from the chunk state, every agent checkpoint the state records as written
+    that is missing or fails its manifest (a solved agent's parameters no longer change,
+    so the state holds exactly what was saved)."""
+    try:
+        record = json.loads((d / "run.json").read_text())
+        seeds = [int(s) for s in record["seeds"]]
+        configs = [TrainConfig.from_dict(c) for c in record["configs"]]
+    except Exception as e:
+        raise CheckpointError(f"{d / 'run.json'} is corrupted: {type(e).__name__}") from e
+    if len(configs) == 1:
+        configs = configs * len(seeds)
+    solved_ep = np.asarray(state.solved_episode)
+    for i in np.flatnonzero(saved):
+        adir = agent_dir(d, seeds[i])
+        problem = verify_manifest(adir) if adir.is_dir() else f"{adir} is missing"
+        if problem is None:
+            continue
+        warnings.warn(f"agent checkpoint of seed {seeds[i]} unusable ({problem}); rewritten "
+                      "from the chunk state", CheckpointWarning, stacklevel=4)
+        save_checkpoint(d, seed=seeds[i], config=configs[i],
+                        actor_params=jax.tree.map(lambda x, i=i: np.asarray(x[i]),
+                                                  state.actor_params),
+                        critic_params=jax.tree.map(lambda x, i=i: np.asarray(x[i]),
+                                                   state.critic_params),
+                        solved_episode=int(solved_ep[i]))

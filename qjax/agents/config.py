@@ -134,7 +134,10 @@ class TrainConfig:
             raise ValueError("mitigate=True needs a noise profile")
         if self.model == "classical" and self.noise is not None:
             raise ValueError("the classical model has no PQC: noise must be None")
-        _ = self.env_params  # validates frequency and episode length
+        # validates frequency and episode length; the step counter is int32
+        validate.integer(self.env_params.max_steps,
+                         "steps per episode (round(episode_seconds * frequency_hz))", lo=1,
+                         hi=validate.INT32_MAX)
 
     # ------------------------------------------------------------------ derived
     @property
