@@ -3,16 +3,19 @@
     python -m experiments.transfer_matrix                      # the paper's set-up
     python -m experiments.transfer_matrix --mitigate           # + readout mitigation maps
     python -m experiments.transfer_matrix --recipe tuned       # agents that solve more often
+    python -m experiments.transfer_matrix --train-backend exact  # trained on exact <Z>
     python -m experiments.transfer_matrix --seeds 2 --episodes 20 --frequencies 50 100 \\
         --shots 128 1024 --eval-episodes 2 --out /tmp/tm      # a tiny run
 
 1. TRAIN (or load): ``--seeds`` hybrid agents per f_train in ``--frequencies``, recipe
-   ``--recipe`` (``paper``: 500 episodes, parameter shift with 4096 noiseless shots, Adam lr
-   0.05). Checkpoints per agent under ``<out>/<recipe>/train/f<f>Hz/``; a rerun with them
-   present does not train again.
+   ``--recipe`` (``paper``: 500 episodes, Adam lr 0.05) on ``--train-backend`` (``shots``:
+   parameter shift with ``--train-shots`` noiseless shots, default 4096; ``exact``: the
+   exact expectation value with autodiff gradients). Checkpoints per agent under
+   ``<run>/train/f<f>Hz/`` with ``<run>`` = ``<out>/<recipe>`` (shots) or
+   ``<out>/<recipe>_exact``; a rerun with them present does not train again.
 2. INFER: every agent at every f_inf and shot count on the ``--noise`` model, no updates,
    ``--eval-episodes`` episodes each, one vmapped batch per f_inf (``qjax.transfer``).
-3. WRITE into ``<out>/<recipe>/<noise>/``: ``transfer.json``, ``durations.csv``,
+3. WRITE into ``<run>/<noise>/``: ``transfer.json``, ``durations.csv``,
    ``table_<mode>_<N>shots.csv``, ``heatmap_<mode>_<N>shots.png``, ``heatmaps_<mode>.png``
    (mode ``unmitigated``; with ``--mitigate`` also ``mitigated`` and ``difference``),
    ``training.json`` and ``training_curves.png``.
@@ -23,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -33,8 +37,10 @@ from experiments import _cli
 from qjax.env import PAPER_FREQUENCIES_HZ, frequency_label
 from qjax.quantum.noise import FAKE_ADONIS_QUBITS, NOISE_PRESETS, NoiseProfile
 from qjax.transfer import (
+    MAX_SHOTS,
     PAPER_SHOTS,
     RECIPES,
+    TRAIN_BACKENDS,
     TransferResult,
     check_frequencies,
     check_shot_counts,
@@ -217,10 +223,14 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="training recipe (default paper; see docs/transfer_matrix.md)")
     p.add_argument("--seeds", type=_cli.seeds, default=list(range(10)),
                    help="agents per f_train: N (seeds 0..N-1) or a comma list (default 10)")
-    p.add_argument("--episodes", type=_cli.positive_int("--episodes"), default=None,
+    p.add_argument("--episodes", type=_int_flag("--episodes", 1, INT32_MAX), default=None,
                    help="training episodes per agent (default: the recipe's, paper 500)")
-    p.add_argument("--train-shots", type=_cli.positive_int("--train-shots"), default=None,
-                   help="shots per circuit during training (default 4096)")
+    p.add_argument("--train-shots", type=_int_flag("--train-shots", 1, MAX_SHOTS),
+                   default=None,
+                   help=f"shots per circuit in training (default 4096, at most {MAX_SHOTS})")
+    p.add_argument("--train-backend", choices=TRAIN_BACKENDS, default="shots",
+                   help="PQC backend in training: shots (parameter shift with --train-shots, "
+                        "the default) or exact (exact <Z>, autodiff)")
     p.add_argument("--frequencies", nargs="+", default=DEFAULT_FREQUENCIES,
                    help="f_train and f_inf in Hz (default 20 25 33 50 100; 33 = 100/3)")
     p.add_argument("--train-frequencies", nargs="+", default=None,
@@ -229,9 +239,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="f_inf only (default: --frequencies)")
     p.add_argument("--shots", nargs="+", default=[str(s) for s in PAPER_SHOTS],
                    help="inference shots per circuit (default 128 256 512 1024)")
-    p.add_argument("--eval-episodes", type=_cli.positive_int("--eval-episodes"), default=10,
+    p.add_argument("--eval-episodes", type=_int_flag("--eval-episodes", 1, INT32_MAX),
+                   default=10,
                    help="evaluation episodes per (agent, f_inf, shots) (default 10)")
-    p.add_argument("--episode-seconds", type=float, default=10.0,
+    p.add_argument("--episode-seconds", type=_float_flag("--episode-seconds"), default=10.0,
                    help="simulated seconds of a full episode, training and inference "
                         "(default 10, the paper's)")
     p.add_argument("--noise", default="fake_adonis",
@@ -244,29 +255,140 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "and write mitigated and difference maps")
     p.add_argument("--greedy", action="store_true",
                    help="arg-max actions at inference (default: sample from the policy)")
-    p.add_argument("--seed", type=int, default=0, help="root seed of the inference keys")
+    p.add_argument("--seed", type=_int_flag("--seed", 0, SEED_MAX), default=0,
+                   help=f"root seed of the inference keys (0 to {SEED_MAX})")
     p.add_argument("--out", type=Path, default=Path("runs/transfer_matrix"),
                    help="output root (default runs/transfer_matrix)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p.parse_args(argv)
 
 
+# ------------------------------------------------------------------ checks of the flags
+# Every limit in one place, checked before any training; each refusal is one ValueError
+# naming the flag and the limit.
+
+#: Largest episode and step count: the trainer's and the rollout's counters are int32.
+INT32_MAX = 2**31 - 1
+#: Largest seed ``jax.random.key`` maps one-to-one (a larger one aliases a smaller one).
+SEED_MAX = 2**32 - 1
+#: Rough device memory of one training step of one agent and of one inference episode lane
+#: (bytes), for the refusal of runs that cannot fit: the estimate errs high.
+_TRAIN_STEP_BYTES = 1024
+_INFER_LANE_BYTES = 4096
+
+
+def _int_flag(name: str, lo: int, hi: int):
+    """An argparse type: an integer in ``[lo, hi]`` (``1e3`` accepted when integral)."""
+    def parse(text):
+        try:
+            v = float(text) if any(c in str(text) for c in ".eE") else int(text)
+            if isinstance(v, float) and not (math.isfinite(v) and v.is_integer()):
+                raise ValueError
+            v = int(v)
+        except (ValueError, OverflowError):
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") \
+                from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer in [{lo}, {hi}], "
+                                             f"got {v}")
+        return v
+    return parse
+
+
+def _float_flag(name: str):
+    """An argparse type: a finite number > 0."""
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") \
+                from None
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {v}")
+        return v
+    return parse
+
+
+def _writable_dir(path: Path, name: str = "--out") -> Path:
+    """``path`` as a directory files can be created in (created if absent), else ValueError."""
+    import tempfile
+
+    p = Path(path).expanduser()
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{name} {p} is a file, not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=p):
+            pass
+    except FileExistsError:
+        raise ValueError(f"{name} {p}: a part of the path is a file, not a directory") \
+            from None
+    except OSError as e:
+        raise ValueError(f"{name} {p} is not a writable directory "
+                         f"({e.strerror or type(e).__name__})") from None
+    return p
+
+
+def _available_memory_bytes() -> int:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def _memory_estimate_bytes(n_seeds: int, episodes: int, f_train, f_inf, n_shots: int,
+                           n_modes: int, eval_episodes: int, episode_seconds: float) -> int:
+    """Rough peak memory of the study: the largest training batch (each agent's returns
+    and its longest episode's steps) or the largest inference batch (its episode lanes)
+    plus the durations of every episode (float64)."""
+    max_steps = max(round(episode_seconds * f) for f in (*f_train, *f_inf))
+    train = n_seeds * (8 * episodes + _TRAIN_STEP_BYTES * max_steps)
+    agents = n_seeds * len(f_train)
+    lanes = agents * n_modes * n_shots * eval_episodes
+    infer = lanes * _INFER_LANE_BYTES + 8 * lanes * len(f_inf)
+    return max(train, infer)
+
+
 def _validate(args):
-    """Every bad input refused before any work (errors list the valid values)."""
-    if not (np.isfinite(args.episode_seconds) and args.episode_seconds > 0):
-        raise ValueError(f"--episode-seconds must be > 0, got {args.episode_seconds}")
+    """Every bad input refused before any work (errors list the valid values or the limit).
+
+    Returns:
+        ``(f_train, f_inf, shots, noise, info, out)``; ``out`` is the checked output root.
+    """
     t_ep = args.episode_seconds
     f_all = check_frequencies(args.frequencies, episode_seconds=t_ep)
     f_train = check_frequencies(args.train_frequencies, what="training frequency",
                                 episode_seconds=t_ep) if args.train_frequencies else f_all
     f_inf = check_frequencies(args.inference_frequencies, what="inference frequency",
                               episode_seconds=t_ep) if args.inference_frequencies else f_all
+    for f in (*f_train, *f_inf):
+        if round(t_ep * f) > INT32_MAX:
+            raise ValueError(f"--episode-seconds {t_ep:g} at {frequency_label(f)} Hz gives "
+                             f"{round(t_ep * f)} steps, above the int32 step counter's "
+                             f"{INT32_MAX}")
+    bad_seeds = [s for s in args.seeds if not 0 <= s <= SEED_MAX]
+    if bad_seeds:
+        raise ValueError(f"--seeds must lie in [0, {SEED_MAX}] (jax.random.key's range), got "
+                         f"{bad_seeds[0]}")
     shots = check_shot_counts(args.shots)
     noise, info = noise_from_cli(args.noise, args.qubit)
+    cfg = None
     for f in f_train:  # the recipe's TrainConfig validates episodes / shots too
-        recipe_config(args.recipe, f, episodes=args.episodes, train_shots=args.train_shots,
-                      episode_seconds=t_ep)
-    return f_train, f_inf, shots, noise, info
+        cfg = recipe_config(args.recipe, f, episodes=args.episodes,
+                            train_shots=args.train_shots, episode_seconds=t_ep,
+                            train_backend=args.train_backend)
+    need = _memory_estimate_bytes(len(args.seeds), cfg.episodes, f_train, f_inf, len(shots),
+                                  2 if args.mitigate else 1, args.eval_episodes, t_ep)
+    have = _available_memory_bytes()
+    if need > have:
+        raise ValueError(f"this run needs about {need / 2**30:.1f} GiB of memory, more than "
+                         f"the {have / 2**30:.1f} GiB available: fewer --seeds, "
+                         "--eval-episodes or shot counts")
+    out = _writable_dir(args.out)
+    return f_train, f_inf, shots, noise, info, out
 
 
 def _noise_dirname(info: dict) -> str:
@@ -317,7 +439,7 @@ def _plot_training(out: Path, returns: dict, summary: dict, recipe: str,
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        f_train, f_inf, shots, noise, info = _validate(args)
+        f_train, f_inf, shots, noise, info, _ = _validate(args)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -49,6 +49,7 @@ __all__ = [
     "MAX_SHOTS",
     "PAPER_SHOTS",
     "RECIPES",
+    "TRAIN_BACKENDS",
     "AgentBatch",
     "TransferResult",
     "check_frequencies",
@@ -68,8 +69,15 @@ PAPER_SHOTS = (128, 256, 512, 1024)
 #: paper leaves open is pinned in :func:`recipe_config`. ``tuned``: lr 0.01, 1000 episodes.
 RECIPES = ("paper", "tuned")
 
-#: Largest shot count per circuit: the batch holds shot counts as uint32.
-MAX_SHOTS = int(np.iinfo(np.uint32).max)
+#: Training backends of the PQC. ``shots``: the paper's main study, N-shot estimates with
+#: parameter-shift gradients (``hybrid_ps``, N = 4096 unless overridden). ``exact``: the
+#: exact expectation value with autodiff gradients (``hybrid_exact``), the backend of the
+#: paper's discussion of which training frequency transfers best.
+TRAIN_BACKENDS = ("shots", "exact")
+
+#: Largest shot count per circuit: the sampler counts outcomes in float32, whose integers
+#: are exact up to 2^24 (and the batch holds shot counts as uint32).
+MAX_SHOTS = 2**24
 
 
 def _mhz(f: float) -> int:
@@ -114,17 +122,18 @@ def check_shot_counts(values: Sequence[Any]) -> tuple[int, ...]:
     out = []
     for v in values:
         ok = not isinstance(v, bool)
-        try:
-            n = int(v)
-            ok = ok and n == float(v) and n >= 1
+        try:  # text as the command line gives it: "1024", or "1e3" when integral
+            f = float(v)
+            n = int(v) if isinstance(v, int | np.integer) else int(f)
+            ok = ok and n == f and n >= 1
         except (TypeError, ValueError, OverflowError):
             ok = False
         if not ok:
             raise ValueError(f"shot counts must be positive integers (e.g. the paper's {valid}),"
                              f" got {v!r}")
         if n > MAX_SHOTS:
-            raise ValueError(f"shot count {v!r} is above {MAX_SHOTS} = 2^32 - 1, the largest "
-                             "the sampler's uint32 shot count holds")
+            raise ValueError(f"shot count {v!r} is above {MAX_SHOTS} = 2^24, the largest "
+                             "count the sampler's float32 arithmetic holds exactly")
         out.append(n)
     if len(set(out)) != len(out):
         raise ValueError(f"duplicated shot counts: {values}")
@@ -134,7 +143,8 @@ def check_shot_counts(values: Sequence[Any]) -> tuple[int, ...]:
 # ---------------------------------------------------------------------------- training
 
 def recipe_config(recipe: str, frequency_hz: float, *, episodes: int | None = None,
-                  train_shots: int | None = None, episode_seconds: float = 10.0):
+                  train_shots: int | None = None, episode_seconds: float = 10.0,
+                  train_backend: str = "shots"):
     """The :class:`~qjax.agents.TrainConfig` of a recipe at one training frequency.
 
     * ``paper``: ``hybrid_ps``, 500 episodes, 4096 shots (noiseless), Adam lr 0.05 for both
@@ -150,11 +160,18 @@ def recipe_config(recipe: str, frequency_hz: float, *, episodes: int | None = No
         frequency_hz: training control frequency (Hz).
         episodes, train_shots: override the recipe's episode cap / training shot count.
         episode_seconds: simulated time of a full episode (the paper: 10 s).
+        train_backend: one of :data:`TRAIN_BACKENDS`; ``exact`` trains ``hybrid_exact``
+            with the same hyperparameters (and takes no ``train_shots``).
     """
     from qjax.agents import TrainConfig
 
     if recipe not in RECIPES:
         raise ValueError(f"unknown recipe {recipe!r}; valid recipes: {', '.join(RECIPES)}")
+    if train_backend not in TRAIN_BACKENDS:
+        raise ValueError(f"unknown training backend {train_backend!r}; valid backends: "
+                         f"{', '.join(TRAIN_BACKENDS)}")
+    if train_backend == "exact" and train_shots is not None:
+        raise ValueError("training shots apply to the shots backend only, not to exact")
     # every hyperparameter pinned here, so a change of the trainer's defaults cannot change
     # a recipe (and its checkpoints stay valid)
     base = {"model": "hybrid_ps", "frequency_hz": float(frequency_hz),
@@ -168,6 +185,8 @@ def recipe_config(recipe: str, frequency_hz: float, *, episodes: int | None = No
         kw["episodes"] = episodes
     if train_shots is not None:
         kw["shots"] = train_shots
+    if train_backend == "exact":
+        kw["model"] = "hybrid_exact"
     kw["solve_window"] = min(100, kw["episodes"])
     return TrainConfig(**kw)
 
@@ -221,8 +240,8 @@ def _training_summary(returns: np.ndarray, solved: np.ndarray, max_return: float
 
 def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Sequence[int],
                   root, *, episodes: int | None = None, train_shots: int | None = None,
-                  episode_seconds: float = 10.0, progress: bool = True,
-                  log: Callable[[str], None] | None = None,
+                  episode_seconds: float = 10.0, train_backend: str = "shots",
+                  progress: bool = True, log: Callable[[str], None] | None = None,
                   ) -> tuple[AgentBatch, dict, dict]:
     """Train (or, with checkpoints present, load) one ensemble per training frequency.
 
@@ -238,6 +257,8 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
         every agent was solved and frozen).
 
     Args:
+        recipe, episodes, train_shots, episode_seconds, train_backend: as for
+            :func:`recipe_config`.
         progress: the trainer's progress bar while training.
         log: called with a one-line note before each ensemble that trains (e.g. ``print``).
     """
@@ -248,7 +269,7 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
     summary, all_returns, actor = {}, {}, None
     for f in train_frequencies_hz:
         cfg = recipe_config(recipe, f, episodes=episodes, train_shots=train_shots,
-                            episode_seconds=episode_seconds)
+                            episode_seconds=episode_seconds, train_backend=train_backend)
         run_dir = _run_dir(root, f)
         # resume only an existing run: the trainer writes run.json only for a fresh start
         resume = (run_dir / "run.json").exists()
@@ -256,7 +277,8 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
         t0 = time.perf_counter()
         if log is not None and not complete:
             log(f"training {len(seeds)} agents at f_train = {frequency_label(f)} Hz "
-                  f"({cfg.episodes} episodes, recipe {recipe!r}) -> {run_dir}")
+                f"({cfg.episodes} episodes, recipe {recipe!r}, {train_backend} backend) "
+                f"-> {run_dir}")
         result = train(cfg, seeds, out_dir=run_dir, resume=resume,
                        progress=progress and not complete)
         trained_now = not complete

@@ -210,9 +210,9 @@ def test_bad_shots_list_valid_values(bad):
 
 
 def test_shots_bounded_by_the_samplers_integer_type():
-    assert check_shot_counts([MAX_SHOTS]) == (2**32 - 1,)
-    for bad in ([2**32], ["1e12"], [1e12], [float("inf")]):
-        with pytest.raises(ValueError, match="2\\^32 - 1|positive integers"):
+    assert check_shot_counts([MAX_SHOTS]) == (2**24,)
+    for bad in ([2**24 + 1], ["1e12"], [1e12], [float("inf")]):
+        with pytest.raises(ValueError, match="2\\^24|positive integers"):
             check_shot_counts(bad)
 
 

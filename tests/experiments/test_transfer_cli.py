@@ -77,7 +77,6 @@ def test_changed_recipe_in_same_out_is_refused(tiny_out, capsys):
     (["--noise", "ibm_kyiv"], "fake_adonis, vtt_q5, noiseless"),
     (["--qubit", "QB9"], "QB1, QB2, QB3, QB4, QB5"),
     (["--noise", "vtt_q5", "--qubit", "QB1"], "only to fake_adonis"),
-    (["--episode-seconds", "0"], "episode-seconds"),
 ])
 def test_bad_input_refused_before_work(argv, match, tmp_path, capsys):
     assert transfer_matrix.main(argv + ["--out", str(tmp_path / "x")]) == 2
@@ -86,7 +85,8 @@ def test_bad_input_refused_before_work(argv, match, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv", [["--seeds", "0"], ["--eval-episodes", "0"],
-                                  ["--recipe", "fast"], ["--episodes", "-1"]])
+                                  ["--recipe", "fast"], ["--episodes", "-1"],
+                                  ["--episode-seconds", "0"]])
 def test_bad_flags_are_argparse_errors(argv, capsys):
     with pytest.raises(SystemExit) as e:
         transfer_matrix.parse_args(argv)
