@@ -215,6 +215,118 @@ def noise_from_cli(name: str, qubit: str | None) -> tuple[NoiseProfile, dict]:
     return profile, info
 
 
+# ------------------------------------------------------------------ markdown summaries
+
+def train_backend_of(data: dict) -> str:
+    """The training backend a ``transfer.json`` records (``exact`` for ``hybrid_exact``)."""
+    model = data.get("train_config", {}).get("model", "hybrid_ps")
+    return "exact" if model == "hybrid_exact" else "shots"
+
+
+def _md_matrix(cell: dict, rows, cols) -> str:
+    lines = ["| f_train \\ f_inf | " + " | ".join(cols) + " |",
+             "|---|" + "---|" * len(cols)]
+    for r, lab in enumerate(rows):
+        lines.append(f"| **{lab}** | " + " | ".join(
+            _fmt(cell["mean"][r][c], cell["std"][r][c]) for c in range(len(cols))) + " |")
+    return "\n".join(lines)
+
+
+def _md_training(training: dict) -> str:
+    lines = [("| f_train (Hz) | mean return, last 50 episodes | max (10 f) | solved | "
+             "per agent |"), "|---|---|---|---|---|"]
+    for lab, sm in training["summary"].items():
+        per = ", ".join(f"{v:.0f}" for v in sm["per_agent_return_last50"])
+        lines.append(f"| {lab} | {sm['mean_return_last50']:.1f} | {sm['max_return']:.0f} | "
+                     f"{sm['n_solved']}/{len(sm['solved_episode'])} | {per} |")
+    return "\n".join(lines)
+
+
+def _claims(data: dict) -> dict[str, str]:
+    """This run's numbers for the paper's two claims about f_train (unmitigated cells)."""
+    rows = data["labels"]["f_train"]
+    mats = data["matrices"]["unmitigated"]
+    mean = np.mean([np.asarray(m["mean"]) for m in mats.values()], axis=0)  # (F_train, F_inf)
+    full = np.mean([np.asarray(m["full_fraction"]) for m in mats.values()], axis=0)
+    by_mean = np.argsort(-mean.mean(1), kind="stable")
+    by_full = np.argsort(-full.mean(1), kind="stable")
+    out = {
+        "rank_mean": ", ".join(f"{rows[j]} ({mean[j].mean():.2f} s)" for j in by_mean),
+        "rank_full": ", ".join(f"{rows[j]} ({100 * full[j].mean():.0f} %)" for j in by_full),
+    }
+    if "20" in rows:
+        j = rows.index("20")
+        n = sum(int(np.sum(m["n"][j])) for m in mats.values())
+        k = sum(float(np.sum(np.asarray(m["full_fraction"][j]) * np.asarray(m["n"][j])))
+                for m in mats.values())
+        out["full_20"] = f"{round(k)} of {n} ({100 * k / n:.0f} %)"
+    else:
+        out["full_20"] = "not trained at 20 Hz"
+    return out
+
+
+def claims_table(runs: dict[str, dict]) -> str:
+    """The paper's claims about the training frequency beside each run's numbers.
+
+    Args:
+        runs: ``{column title: transfer.json contents}``.
+    """
+    claims = {name: _claims(d) for name, d in runs.items()}
+    names = list(runs)
+    lines = ["| the paper (§4, exact-backend training) | " + " | ".join(names) + " |",
+             "|---|" + "---|" * len(names)]
+    rows = [(("33 Hz-trained agents transfer most reliably: f_train ranked by mean duration "
+             "over every f_inf × shots cell"), "rank_mean"),
+            ("the same, ranked by the fraction of episodes that last the full 10 s",
+             "rank_full"),
+            (("agents trained at 20 Hz give no 10 s episode: 10 s episodes of 20 Hz agents, "
+             "all cells"), "full_20")]
+    for title, key in rows:
+        lines.append(f"| {title} | " + " | ".join(claims[n][key] for n in names) + " |")
+    return "\n".join(lines)
+
+
+def markdown_blocks(data: dict, training: dict) -> dict[str, str]:
+    """The result tables of one run as named markdown blocks.
+
+    Args:
+        data: ``transfer.json`` contents; training: ``training.json`` contents.
+    Returns:
+        ``{"training": ..., "<mode>-<N>": ... per mode and shot count, "claims": ...}``.
+    """
+    rows, cols = data["labels"]["f_train"], data["labels"]["f_inf"]
+    blocks = {"training": _md_training(training)}
+    for mode, per_shots in data["matrices"].items():
+        for n, cell in per_shots.items():
+            blocks[f"{mode}-{n}"] = _md_matrix(cell, rows, cols)
+    blocks["claims"] = claims_table({f"this run ({train_backend_of(data)} training)": data})
+    return blocks
+
+
+def summary_markdown(data: dict, training: dict, figures: list[str]) -> str:
+    """``summary.md`` of a run: its configuration, every table, the figures."""
+    blocks = markdown_blocks(data, training)
+    tc = data["train_config"]
+    backend = train_backend_of(data)
+    pqc = f"{tc['shots']} noiseless shots, parameter shift" if backend == "shots" \
+        else "exact <Z>, autodiff"
+    noise = data["noise"].get("preset", "ideal") + (f" {data['noise']['qubit']}"
+                                                    if data["noise"].get("qubit") else "")
+    n_agents = ", ".join(f"{k} Hz: {v}" for k, v in data["agents_per_f_train"].items())
+    out = [f"# Transfer matrix: recipe {data['recipe']}, {backend} training, {noise}", "",
+           (f"Training: {tc['episodes']} episodes, {pqc}, Adam lr {tc['actor_lr']:g}. Agents "
+           f"per f_train: {n_agents}. Inference: {data['evaluation_episodes_per_agent']} "
+           "episodes per (agent, f_inf, shots), actions "
+           f"{'arg-max' if data.get('greedy') else 'sampled'}. Cells: {data['stat']}."), "",
+           "## Training", "", blocks.pop("training"), "",
+           "## Against the paper", "", blocks.pop("claims"), ""]
+    for key, table in blocks.items():
+        mode, n = key.rsplit("-", 1)
+        out += [f"## {mode}, {n} shots (rows f_train, columns f_inf, Hz)", "", table, ""]
+    out += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    return "\n".join(out)
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m experiments.transfer_matrix",
                                 description=__doc__,
@@ -488,8 +600,13 @@ def main(argv=None) -> int:
         {"recipe": args.recipe, "summary": summary,
          "returns": {k: np.round(v, 2).tolist() for k, v in returns.items()}}))
     _plot_training(out, returns, summary, args.recipe, args.episode_seconds)
+    training = json.loads((out / "training.json").read_text())
+    figures = [p.name for p in files["png"] if p.name.startswith("heatmaps_")]
+    (out / "summary.md").write_text(summary_markdown(
+        json.loads((out / "transfer.json").read_text()), training,
+        figures + ["training_curves.png"]))
     _print_tables(result, {False: "no mitigation", True: "readout mitigation"})
-    n_files = sum(len(v) for v in files.values()) + 2
+    n_files = sum(len(v) for v in files.values()) + 3
     print(f"\ninference wall time {t_inf:.0f} s; total {time.perf_counter() - t_all:.0f} s; "
           f"wrote {n_files} files to {out}")
     return 0

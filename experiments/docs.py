@@ -1,0 +1,146 @@
+"""Regenerate the result tables and figures committed under ``docs/`` from full runs.
+
+    python -m experiments.docs --transfer runs/transfer_matrix/paper/fake_adonis_QB3 \\
+        runs/transfer_matrix/paper_exact/fake_adonis_QB3 --ensemble runs/ensemble
+
+A doc holds each generated table between two marker comments::
+
+    <!-- generated: transfer/paper-shots/unmitigated-1024 -->
+    ...replaced by the table...
+    <!-- end generated -->
+
+and the command rewrites what lies between them from a run's own output files (the
+transfer study's ``transfer.json`` and ``training.json``, the ensemble's ``summary.md``),
+copies the run's figures to ``docs/figures/<study>/``, and lists the markers it filled and
+those it left (no run given for them). Nothing else in a doc changes, so the prose around
+a table is written once and the numbers always come from a run.
+
+Block names: ``transfer/<recipe>-<backend>/<block>`` with ``<block>`` one of ``training``,
+``claims``, ``<mode>-<N>`` (``unmitigated-128``, ...); ``transfer/claims`` (every
+``--transfer`` run side by side); ``ensemble/summary``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+import sys
+from pathlib import Path
+
+from experiments.transfer_matrix import claims_table, markdown_blocks, train_backend_of
+
+ROOT = Path(__file__).resolve().parents[1]
+
+_MARKER = re.compile(r"(<!-- generated: (?P<key>[\w./-]+) -->\n)(?P<body>.*?)"
+                     r"(<!-- end generated -->)", re.DOTALL)
+
+
+def fill(text: str, blocks: dict[str, str]) -> tuple[str, list[str], list[str]]:
+    """Replace the body of every marker whose key is in ``blocks``.
+
+    Returns:
+        ``(new text, keys filled, keys left)`` (left: markers with no block given).
+
+    Raises:
+        ValueError: a start marker without its end marker.
+    """
+    filled, left = [], []
+
+    def sub(m):
+        key = m.group("key")
+        if key not in blocks:
+            left.append(key)
+            return m.group(0)
+        filled.append(key)
+        return m.group(1) + blocks[key].rstrip("\n") + "\n" + m.group(4)
+
+    out = _MARKER.sub(sub, text)
+    opened = text.count("<!-- generated: ")
+    if opened != len(filled) + len(left):
+        raise ValueError(f"{opened} '<!-- generated: ... -->' markers but "
+                         f"{len(filled) + len(left)} closed by '<!-- end generated -->'")
+    return out, filled, left
+
+
+def transfer_blocks(run_dirs: list[Path], figures_dir: Path) -> dict[str, str]:
+    """Blocks and copied figures of transfer-matrix runs (each a ``<noise>`` output dir)."""
+    blocks, claims = {}, {}
+    for d in run_dirs:
+        data = json.loads((d / "transfer.json").read_text())
+        training = json.loads((d / "training.json").read_text())
+        key = f"{data['recipe']}-{train_backend_of(data)}"
+        if key in claims:
+            raise ValueError(f"two --transfer runs are both {key}: {d}")
+        for name, table in markdown_blocks(data, training).items():
+            blocks[f"transfer/{key}/{name}"] = table
+        claims[f"{train_backend_of(data)} training ({data['recipe']} recipe)"] = data
+        dest = figures_dir / "transfer_matrix" / key
+        dest.mkdir(parents=True, exist_ok=True)
+        for png in sorted(d.glob("heatmaps_*.png")) + [d / "training_curves.png"]:
+            shutil.copyfile(png, dest / png.name)
+    if claims:
+        blocks["transfer/claims"] = claims_table(claims)
+    return blocks
+
+
+def ensemble_blocks(run_dir: Path, figures_dir: Path) -> dict[str, str]:
+    """The ensemble study's ``summary.md`` table and its two figures."""
+    dest = figures_dir / "ensemble"
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("learning_curves.png", "episodes_to_solve.png"):
+        shutil.copyfile(run_dir / name, dest / name)
+    return {"ensemble/summary": (run_dir / "summary.md").read_text()}
+
+
+def _run_dir(text: str) -> Path:
+    p = Path(text)
+    if not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is not a directory")
+    return p
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.docs", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--transfer", nargs="+", type=_run_dir, default=[], metavar="RUN_DIR",
+                   help="transfer-matrix output dirs (<out>/<recipe>[_exact]/<noise>)")
+    p.add_argument("--ensemble", type=_run_dir, default=None, metavar="RUN_DIR",
+                   help="the ensemble study's --out")
+    p.add_argument("--docs", type=_run_dir, default=ROOT / "docs",
+                   help="the docs directory (default: the repository's docs/)")
+    args = p.parse_args(argv)
+    try:
+        for d in args.transfer:
+            for name in ("transfer.json", "training.json", "training_curves.png"):
+                if not (d / name).is_file():
+                    raise ValueError(f"{d} holds no {name}: not a transfer-matrix output dir")
+        if args.ensemble is not None:
+            for name in ("summary.md", "learning_curves.png", "episodes_to_solve.png"):
+                if not (args.ensemble / name).is_file():
+                    raise ValueError(f"{args.ensemble} holds no {name}: not an ensemble run")
+        figures = args.docs / "figures"
+        blocks = transfer_blocks(args.transfer, figures)
+        if args.ensemble is not None:
+            blocks.update(ensemble_blocks(args.ensemble, figures))
+        used = set()
+        for doc in sorted(args.docs.glob("*.md")):
+            text, filled, left = fill(doc.read_text(), blocks)
+            if filled:
+                doc.write_text(text)
+                print(f"{doc}: filled {len(filled)} tables")
+            if left:
+                print(f"{doc}: left {len(left)} (no run given): {', '.join(left)}")
+            used.update(filled)
+        unused = sorted(set(blocks) - used)
+        if unused:
+            print(f"{len(unused)} tables have no marker: {', '.join(unused)}")
+    except (ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,107 @@
+"""The docs regeneration command: tables between markers come from a run's files, the rest
+of a doc is untouched, figures are copied, a broken marker or a wrong directory is refused."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from experiments import docs
+from experiments.transfer_matrix import summary_markdown, write_outputs
+from qjax.transfer import TransferResult
+
+
+def _result(seed: int) -> TransferResult:
+    """Whole-step durations of 4 agents (two per f_train) at two f_inf, two shot counts."""
+    rng = np.random.default_rng(seed)
+    f_inf = (25.0, 50.0)
+    steps = rng.integers(1, 11, size=(4, 2, 1, 2, 5)).astype(float)
+    steps[:, 1] = rng.integers(1, 21, size=(4, 1, 2, 5))
+    durations = steps / np.asarray(f_inf)[None, :, None, None, None]
+    return TransferResult(durations_s=durations,
+                          train_frequency_hz=np.array([20.0, 20.0, 50.0, 50.0]),
+                          inference_frequencies_hz=f_inf, shots=(128, 1024),
+                          mitigate_modes=(False,), seeds=np.array([0, 1, 0, 1]),
+                          episode_seconds=0.4, noise={"preset": "fake_adonis", "qubit": "QB3"},
+                          wall_time_s={})
+
+
+def _run_dir(tmp_path, name, result, model):
+    d = tmp_path / name
+    extra = {"recipe": "paper", "train_config": {"model": model, "episodes": 3, "shots": 64,
+                                                 "actor_lr": 0.05}, "greedy": False}
+    write_outputs(result, d, extra=extra)
+    training = {"summary": {lab: {"max_return": 10.0 * float(lab) * 0.4,
+                                  "mean_return_last50": 3.25, "n_solved": 1,
+                                  "solved_episode": [2, -1],
+                                  "per_agent_return_last50": [4.0, 2.5]}
+                            for lab in ("20", "50")}}
+    (d / "training.json").write_text(json.dumps(training))
+    (d / "training_curves.png").write_bytes((d / "heatmaps_unmitigated.png").read_bytes())
+    return d
+
+
+DOC = """# Study
+
+Prose that stays.
+
+<!-- generated: transfer/paper-shots/unmitigated-1024 -->
+| stale | table |
+<!-- end generated -->
+
+More prose.
+
+<!-- generated: transfer/claims -->
+<!-- end generated -->
+
+<!-- generated: transfer/tuned-shots/training -->
+left alone
+<!-- end generated -->
+"""
+
+
+def test_tables_regenerated_between_markers(tmp_path, capsys):
+    shots_run = _run_dir(tmp_path, "shots", _result(0), "hybrid_ps")
+    exact_run = _run_dir(tmp_path, "exact", _result(1), "hybrid_exact")
+    docs_dir = tmp_path / "docs"
+    docs_dir.mkdir()
+    (docs_dir / "study.md").write_text(DOC)
+    assert docs.main(["--transfer", str(shots_run), str(exact_run),
+                      "--docs", str(docs_dir)]) == 0
+    text = (docs_dir / "study.md").read_text()
+    assert "stale" not in text and "Prose that stays." in text and "More prose." in text
+    assert "left alone" in text  # no tuned run given
+    # the 1024-shot cell (f_train 50, f_inf 50) is the pooled mean ± std of its 10 episodes
+    res = _result(0)
+    pooled = res.durations_s[2:4, 1, 0, 1].reshape(-1)
+    row50 = next(line for line in text.splitlines() if line.startswith("| **50** |"))
+    cells = [c.strip() for c in row50.strip("|").split("|")]
+    assert cells[2] == f"{pooled.mean():.2f} ± {pooled.std():.2f}"
+    claims = text.split("<!-- generated: transfer/claims -->")[1].split("<!--")[0]
+    assert "shots training (paper recipe)" in claims and "exact training" in claims
+    # 20 Hz agents: the episodes lasting the full 0.4 s, counted over every cell
+    full = int(np.sum(res.durations_s[0:2, :, 0] >= 0.4 - 1e-9))
+    assert f"| {full} of 40 (" in claims
+    for key in ("paper-shots", "paper-exact"):
+        assert (docs_dir / "figures" / "transfer_matrix" / key / "heatmaps_unmitigated.png"
+                ).read_bytes()[:4] == b"\x89PNG"
+    out = capsys.readouterr().out
+    assert "filled 2 tables" in out and "transfer/tuned-shots/training" in out
+
+
+def test_summary_markdown_holds_every_table(tmp_path):
+    d = _run_dir(tmp_path, "run", _result(0), "hybrid_ps")
+    md = summary_markdown(json.loads((d / "transfer.json").read_text()),
+                          json.loads((d / "training.json").read_text()),
+                          ["heatmaps_unmitigated.png"])
+    assert md.count("| f_train \\ f_inf |") == 2  # two shot counts, one mode
+    assert "shots training" in md and "![heatmaps_unmitigated.png]" in md
+
+
+def test_unclosed_marker_and_wrong_dirs_refused(tmp_path, capsys):
+    with pytest.raises(ValueError, match="closed"):
+        docs.fill("<!-- generated: a -->\nno end\n", {"a": "x"})
+    assert docs.main(["--transfer", str(tmp_path), "--docs", str(tmp_path)]) == 2
+    assert "not a transfer-matrix output dir" in capsys.readouterr().err
