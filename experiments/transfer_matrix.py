@@ -526,7 +526,7 @@ def _print_tables(result, mode_names):
 
 
 def _plot_training(out: Path, returns: dict, summary: dict, recipe: str,
-                   episode_seconds: float):
+                   episode_seconds: float, backend: str = "shots"):
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -541,7 +541,8 @@ def _plot_training(out: Path, returns: dict, summary: dict, recipe: str,
     ax.set_xlabel("training episode")
     ax.set_ylabel("mean episode duration (s) over seeds")
     ax.set_ylim(0, 1.05 * episode_seconds)
-    ax.set_title(f"training (recipe {recipe!r}, noiseless shots): duration = return / f")
+    pqc = "noiseless shots" if backend == "shots" else "exact <Z>"
+    ax.set_title(f"training (recipe {recipe!r}, {pqc}): duration = return / f")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "training_curves.png", dpi=120)
@@ -560,13 +561,14 @@ def main(argv=None) -> int:
     from qjax.agents import CheckpointError
 
     t_all = time.perf_counter()
-    root = args.out / args.recipe
+    root = args.out / (args.recipe if args.train_backend == "shots"
+                       else f"{args.recipe}_{args.train_backend}")
     progress = not args.no_progress
     try:
         agents, summary, returns = train_or_load(
             args.recipe, f_train, args.seeds, root / "train", episodes=args.episodes,
             train_shots=args.train_shots, episode_seconds=args.episode_seconds,
-            progress=progress, log=(lambda m: print(m, flush=True)) if progress else None)
+            train_backend=args.train_backend, progress=progress, log=(lambda m: print(m, flush=True)) if progress else None)
     except (ValueError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -588,10 +590,10 @@ def main(argv=None) -> int:
     t_inf = time.perf_counter() - t0
     out = root / (_noise_dirname(info) + ("_greedy" if args.greedy else ""))
     cfg = recipe_config(args.recipe, f_train[0], episodes=args.episodes,
-                        train_shots=args.train_shots,
-                        episode_seconds=args.episode_seconds).to_dict()
+                        train_shots=args.train_shots, episode_seconds=args.episode_seconds,
+                        train_backend=args.train_backend).to_dict()
     cfg.pop("frequency_hz")
-    extra = {"recipe": args.recipe, "train_config": cfg, "seeds": args.seeds,
+    extra = {"recipe": args.recipe, "train_backend": args.train_backend, "train_config": cfg, "seeds": args.seeds,
              "greedy": args.greedy, "inference_seed": args.seed,
              "wall_time_s": {"train_or_load": round(t_train, 1), "inference": round(t_inf, 1),
                              "per_f_inf": result.wall_time_s}}
@@ -599,7 +601,8 @@ def main(argv=None) -> int:
     (out / "training.json").write_text(json.dumps(
         {"recipe": args.recipe, "summary": summary,
          "returns": {k: np.round(v, 2).tolist() for k, v in returns.items()}}))
-    _plot_training(out, returns, summary, args.recipe, args.episode_seconds)
+    _plot_training(out, returns, summary, args.recipe, args.episode_seconds,
+                   args.train_backend)
     training = json.loads((out / "training.json").read_text())
     figures = [p.name for p in files["png"] if p.name.startswith("heatmaps_")]
     (out / "summary.md").write_text(summary_markdown(
