@@ -143,3 +143,21 @@ def test_bad_noise_and_qubit():
     with pytest.raises(ValueError, match="QB1, QB2, QB3, QB4, QB5"):
         noise_from_cli("fake_adonis", "QB7")
     assert noise_from_cli("fake_adonis", None)[1] == {"preset": "fake_adonis", "qubit": "QB3"}
+
+
+def test_exact_training_backend(tmp_path, capsys):
+    argv = ["--seeds", "1", "--episodes", "2", "--episode-seconds", "1", "--frequencies", "50",
+            "--shots", "128", "--eval-episodes", "1", "--no-progress", "--train-backend",
+            "exact", "--out", str(tmp_path)]
+    assert transfer_matrix.main(argv) == 0
+    d = tmp_path / "paper_exact" / "fake_adonis_QB3"
+    res = json.loads((d / "transfer.json").read_text())
+    assert res["train_backend"] == "exact" and res["train_config"]["model"] == "hybrid_exact"
+    cfg = json.loads((tmp_path / "paper_exact" / "train" / "f50Hz" / "agents" / "seed_0"
+                      / "config.json").read_text())
+    assert cfg["model"] == "hybrid_exact" and cfg["actor_lr"] == 0.05
+    assert "exact training" in (d / "summary.md").read_text()
+    assert not (tmp_path / "paper").exists()
+    assert transfer_matrix.main(argv[:-2] + ["--train-shots", "64", "--out",
+                                             str(tmp_path / "y")]) == 2
+    assert "shots backend only" in capsys.readouterr().err

@@ -1,9 +1,5 @@
-from notebook_utils import cell_outputs, run_notebook
-
-
-def test_transfer_matrix_notebook_runs(tmp_path):
-    nb = run_notebook("transfer_matrix.ipynb", tmp_path, timeout=600)
-    text = cell_outputs(nb)
+def test_transfer_matrix_notebook_runs(run_notebook, tmp_path):
+    nb, text = run_notebook("transfer_matrix.ipynb", timeout=600)
     assert "loaded 4 agents" in text
     assert "no mitigation, 256 shots" in text and "readout mitigation, 256 shots" in text
     assert "mitigated - unmitigated" in text
