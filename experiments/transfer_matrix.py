@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments import _cli
+from qjax import validate
 from qjax.env import PAPER_FREQUENCIES_HZ, frequency_label
 from qjax.quantum.noise import FAKE_ADONIS_QUBITS, NOISE_PRESETS, NoiseProfile
 from qjax.transfer import (
@@ -48,6 +49,7 @@ from qjax.transfer import (
     run_transfer,
     train_or_load,
 )
+from qjax.validate import INT32_MAX, SEED_MAX
 
 DEFAULT_FREQUENCIES = [frequency_label(f) for f in PAPER_FREQUENCIES_HZ]
 
@@ -335,9 +337,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="training recipe (default paper; see docs/transfer_matrix.md)")
     p.add_argument("--seeds", type=_cli.seeds, default=list(range(10)),
                    help="agents per f_train: N (seeds 0..N-1) or a comma list (default 10)")
-    p.add_argument("--episodes", type=_int_flag("--episodes", 1, INT32_MAX), default=None,
+    p.add_argument("--episodes", type=_cli.positive_int("--episodes", hi=INT32_MAX), default=None,
                    help="training episodes per agent (default: the recipe's, paper 500)")
-    p.add_argument("--train-shots", type=_int_flag("--train-shots", 1, MAX_SHOTS),
+    p.add_argument("--train-shots", type=_cli.positive_int("--train-shots", hi=MAX_SHOTS),
                    default=None,
                    help=f"shots per circuit in training (default 4096, at most {MAX_SHOTS})")
     p.add_argument("--train-backend", choices=TRAIN_BACKENDS, default="shots",
@@ -351,10 +353,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="f_inf only (default: --frequencies)")
     p.add_argument("--shots", nargs="+", default=[str(s) for s in PAPER_SHOTS],
                    help="inference shots per circuit (default 128 256 512 1024)")
-    p.add_argument("--eval-episodes", type=_int_flag("--eval-episodes", 1, INT32_MAX),
+    p.add_argument("--eval-episodes", type=_cli.positive_int("--eval-episodes", hi=INT32_MAX),
                    default=10,
                    help="evaluation episodes per (agent, f_inf, shots) (default 10)")
-    p.add_argument("--episode-seconds", type=_float_flag("--episode-seconds"), default=10.0,
+    p.add_argument("--episode-seconds", type=_cli.positive_float("--episode-seconds"), default=10.0,
                    help="simulated seconds of a full episode, training and inference "
                         "(default 10, the paper's)")
     p.add_argument("--noise", default="fake_adonis",
@@ -367,7 +369,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "and write mitigated and difference maps")
     p.add_argument("--greedy", action="store_true",
                    help="arg-max actions at inference (default: sample from the policy)")
-    p.add_argument("--seed", type=_int_flag("--seed", 0, SEED_MAX), default=0,
+    p.add_argument("--seed", type=_cli.arg(validate.parse_int, "--seed", lo=0, hi=SEED_MAX), default=0,
                    help=f"root seed of the inference keys (0 to {SEED_MAX})")
     p.add_argument("--out", type=Path, default=Path("runs/transfer_matrix"),
                    help="output root (default runs/transfer_matrix)")
@@ -376,69 +378,13 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 # ------------------------------------------------------------------ checks of the flags
-# Every limit in one place, checked before any training; each refusal is one ValueError
-# naming the flag and the limit.
+# Every limit checked before any training (qjax.validate's helpers; each refusal is one
+# ValueError naming the flag and the limit).
 
-#: Largest episode and step count: the trainer's and the rollout's counters are int32.
-INT32_MAX = 2**31 - 1
-#: Largest seed ``jax.random.key`` maps one-to-one (a larger one aliases a smaller one).
-SEED_MAX = 2**32 - 1
 #: Rough device memory of one training step of one agent and of one inference episode lane
 #: (bytes), for the refusal of runs that cannot fit: the estimate errs high.
 _TRAIN_STEP_BYTES = 1024
 _INFER_LANE_BYTES = 4096
-
-
-def _int_flag(name: str, lo: int, hi: int):
-    """An argparse type: an integer in ``[lo, hi]`` (``1e3`` accepted when integral)."""
-    def parse(text):
-        try:
-            v = float(text) if any(c in str(text) for c in ".eE") else int(text)
-            if isinstance(v, float) and not (math.isfinite(v) and v.is_integer()):
-                raise ValueError
-            v = int(v)
-        except (ValueError, OverflowError):
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") \
-                from None
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer in [{lo}, {hi}], "
-                                             f"got {v}")
-        return v
-    return parse
-
-
-def _float_flag(name: str):
-    """An argparse type: a finite number > 0."""
-    def parse(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") \
-                from None
-        if not (math.isfinite(v) and v > 0):
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {v}")
-        return v
-    return parse
-
-
-def _writable_dir(path: Path, name: str = "--out") -> Path:
-    """``path`` as a directory files can be created in (created if absent), else ValueError."""
-    import tempfile
-
-    p = Path(path).expanduser()
-    if p.exists() and not p.is_dir():
-        raise ValueError(f"{name} {p} is a file, not a directory")
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=p):
-            pass
-    except FileExistsError:
-        raise ValueError(f"{name} {p}: a part of the path is a file, not a directory") \
-            from None
-    except OSError as e:
-        raise ValueError(f"{name} {p} is not a writable directory "
-                         f"({e.strerror or type(e).__name__})") from None
-    return p
 
 
 def _available_memory_bytes() -> int:
@@ -481,10 +427,7 @@ def _validate(args):
             raise ValueError(f"--episode-seconds {t_ep:g} at {frequency_label(f)} Hz gives "
                              f"{round(t_ep * f)} steps, above the int32 step counter's "
                              f"{INT32_MAX}")
-    bad_seeds = [s for s in args.seeds if not 0 <= s <= SEED_MAX]
-    if bad_seeds:
-        raise ValueError(f"--seeds must lie in [0, {SEED_MAX}] (jax.random.key's range), got "
-                         f"{bad_seeds[0]}")
+    validate.seed_list(args.seeds, name="--seeds")
     shots = check_shot_counts(args.shots)
     noise, info = noise_from_cli(args.noise, args.qubit)
     cfg = None
@@ -499,7 +442,7 @@ def _validate(args):
         raise ValueError(f"this run needs about {need / 2**30:.1f} GiB of memory, more than "
                          f"the {have / 2**30:.1f} GiB available: fewer --seeds, "
                          "--eval-episodes or shot counts")
-    out = _writable_dir(args.out)
+    out = validate.writable_dir(args.out, "--out")
     return f_train, f_inf, shots, noise, info, out
 
 

@@ -41,9 +41,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qjax import validate
 from qjax.agents.evaluate import evaluate
 from qjax.env import PAPER_FREQUENCIES_HZ, CartPoleParams, frequency_label, paper_frequency
 from qjax.quantum.noise import NoiseProfile
+from qjax.quantum.sampling import MAX_N
 
 __all__ = [
     "MAX_SHOTS",
@@ -75,9 +77,9 @@ RECIPES = ("paper", "tuned")
 #: paper's discussion of which training frequency transfers best.
 TRAIN_BACKENDS = ("shots", "exact")
 
-#: Largest shot count per circuit: the sampler counts outcomes in float32, whose integers
-#: are exact up to 2^24 (and the batch holds shot counts as uint32).
-MAX_SHOTS = 2**24
+#: Largest shot count per circuit: the sampler's (:data:`qjax.quantum.sampling.MAX_N`,
+#: exact float32 counts; the batch holds shot counts as uint32).
+MAX_SHOTS = MAX_N
 
 
 def _mhz(f: float) -> int:
@@ -496,9 +498,7 @@ def run_transfer(key: jax.Array, agents: AgentBatch, *,
     f_inf = check_frequencies(inference_frequencies_hz, episode_seconds=episode_seconds,
                               what="inference frequency")
     shots = check_shot_counts(shots)
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) \
-            or episodes < 1:
-        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    episodes = validate.positive_int(episodes, "episodes", hi=validate.INT32_MAX)
     if mitigate and noise is None:
         raise ValueError("readout mitigation needs a noise profile")
     modes = (False, True) if mitigate else (False,)

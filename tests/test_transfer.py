@@ -67,26 +67,29 @@ def steps_fn(agents):
     return env, jax.jit(f)
 
 
-def _reference_steps(key, params, actor, env, mitigate, shots):
-    """Steps survived, one decision at a time on the host, with the trainer's PQC estimator
-    (``pqc_expval``: N-shot estimate with its parameter-shift gradient) and the same key use
-    as the documented rollout (reset/run split, step t folds t, then PQC/action split)."""
-    k_reset, k_run = jax.random.split(key)
-    obs, state = reset(k_reset, env)
-    theta = params["params"]["theta"]
-
+def _reference_decide(actor, env, mitigate, shots):
+    """One decision and env step with the trainer's PQC estimator (``pqc_expval``: N-shot
+    estimate with its parameter-shift gradient), jitted once."""
     @jax.jit
-    def decide(k_t, obs, state):
+    def decide(k_t, params, obs, state):
         k_pqc, k_act = jax.random.split(k_t)
-        z = pqc_expval(k_pqc, encode_beta(obs), theta, shots=shots, noise=NOISE,
-                       mitigate=mitigate)
+        z = pqc_expval(k_pqc, encode_beta(obs), params["params"]["theta"], shots=shots,
+                       noise=NOISE, mitigate=mitigate)
         logits = actor.apply(params, z, method="head")
         action = jax.random.categorical(k_act, logits).astype(jnp.int32)
         obs, state, _, term, trunc, _ = step(k_act, state, action, env)
         return obs, state, term | trunc
 
+    return decide
+
+
+def _reference_steps(decide, key, params, env):
+    """Steps survived, one decision at a time on the host, with the documented key use
+    (reset/run split; step t folds t into the run key, then splits PQC/action)."""
+    k_reset, k_run = jax.random.split(key)
+    obs, state = reset(k_reset, env)
     for t in range(env.max_steps):
-        obs, state, done = decide(jax.random.fold_in(k_run, t), obs, state)
+        obs, state, done = decide(jax.random.fold_in(k_run, t), params, obs, state)
         if bool(done):
             return t + 1
     return env.max_steps
@@ -106,8 +109,8 @@ def test_traced_mitigation_equals_static_flag_and_reference(agents, steps_fn, mi
         got = np.asarray(fn(keys, p, jnp.asarray(mitigate), jnp.asarray(128, jnp.uint32)))
         np.testing.assert_array_equal(got, static)
         assert len(set(static.tolist())) > 1  # the episodes do differ
-    ref = [_reference_steps(k, _agent(agents, 3), agents.actor, env, mitigate, 128)
-           for k in keys[:4]]
+    decide = _reference_decide(agents.actor, env, mitigate, 128)
+    ref = [_reference_steps(decide, k, _agent(agents, 3), env) for k in keys[:4]]
     np.testing.assert_array_equal(got[:4], ref)
 
 

@@ -1,5 +1,5 @@
 def test_transfer_matrix_notebook_runs(run_notebook, tmp_path):
-    nb, text = run_notebook("transfer_matrix.ipynb", timeout=600)
+    _, text = run_notebook("transfer_matrix.ipynb", timeout=600)
     assert "loaded 4 agents" in text
     assert "no mitigation, 256 shots" in text and "readout mitigation, 256 shots" in text
     assert "mitigated - unmitigated" in text
