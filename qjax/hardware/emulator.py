@@ -20,9 +20,18 @@ which amplitudes, which phase — on the uploaded I/Q samples and integrates the
 
 Without ``restless`` every shot starts in |0⟩ (the reset wait is assumed long enough), so one
 density-matrix propagation per step gives the exact P(1) and the counts are a binomial draw.
-With ``restless=True`` each shot starts from the previous shot's projected outcome, relaxed
-by T1 over the readout window + reset wait (and across steps); shots are then sampled one
-after another from the two precomputed final states (from |0⟩, from |1⟩).
+With ``restless=True`` the qubit's state carries from shot to shot, from step to step and from
+episode to episode (until the next ``setup``): each shot starts in the previous shot's
+projected (true) outcome, an excited qubit relaxing to |0⟩ with probability
+``1 − exp(−gap/T1)`` over the gap (readout window + reset wait, the same gap across a step
+boundary: the shot stream is modelled as continuous); shots are sampled one after another
+from the two precomputed final states (from |0⟩, from |1⟩), and each true outcome is then
+recorded through the profile's assignment errors (the measurement projects on the true
+state; the recorded bit is the discriminator's). ``ExecResult.info["record"]`` is the
+step's recorded outcomes in shot order (``uint8``, as the UHFQA's single-shot result vector)
+and ``info["previous"]`` the last recorded outcome before the step (0 after ``setup``), what
+:mod:`qjax.hardware.restless` decodes. With a finite reset wait this is also the physics of
+the reset-wait sweep (:mod:`qjax.hardware.reset_sweep`).
 
 It never calls ``expval`` or the analytic model: the tests compare it with them.
 """
@@ -182,7 +191,9 @@ class EmulatorBackend:
         anharmonicity_hz: α/2π of the transmon (``levels=3``), default −200 MHz.
         detuning_hz: qubit − drive frequency, default 0 (resonant drive).
         rabi_scale: true Rabi rate / calibrated one (1: A_π is right).
-        restless: each shot starts from the previous outcome instead of |0⟩.
+        restless: each shot starts from the previous shot's true outcome (relaxed by T1 over
+            the gap) instead of |0⟩; ``execute`` then returns the per-shot record
+            (``info["record"]``, ``info["previous"]``, ``info["survival"]``).
         model_modulation: CT phases act (the HDAWG's digital modulation on); ``False``
             ignores phase fields, as the instrument would without modulation.
         phase1_offset_deg: sine-generator 1 phase relative to 0 that the IQ mixer expects.
@@ -213,6 +224,7 @@ class EmulatorBackend:
         self.phase1_offset_deg = float(phase1_offset_deg)
         self.program: Program | None = None
         self._state_one = False  # restless: the qubit's state after the last shot
+        self._last_read = 0  # restless: the last recorded outcome
 
     # ------------------------------------------------------------------------------------------
     def setup(self, program: Program) -> None:
@@ -249,6 +261,7 @@ class EmulatorBackend:
             self._e0 = float(np.asarray(n.p1_given_0))
             self._e1 = float(np.asarray(n.p0_given_1))
         self._state_one = False
+        self._last_read = 0
         self.rng = np.random.default_rng(self.seed)
 
     def _envelopes(self, step: StepArtifacts) -> np.ndarray:
@@ -324,7 +337,9 @@ class EmulatorBackend:
                 read = np.where(outcomes, u[:, 2] >= self._e1, u[:, 2] < self._e0)
             ones = int(read.sum())
             p_read = float("nan")
-            info["p_one_from_one"] = p1
+            info.update(p_one_from_one=p1, survival=survive, previous=self._last_read,
+                        record=read.astype(np.uint8))
+            self._last_read = int(read[-1])
         info.update(p_one_true=p0, p_one_read=p_read)
         samples = shots * (sum(program.waveform_length for _ in program.sequence)
                            + self.info.samples_per_shot)

@@ -204,8 +204,12 @@ def _env_fns(frequency_hz: float):
 
 
 def run_episode(*, policy: HybridPolicy, compiler: StepCompiler, backend, env, key,
-                sample_actions: bool = False, rng: np.random.Generator | None = None) -> dict:
-    """One episode; returns its score and per-step timings (seconds) and bytes."""
+                sample_actions: bool = False, rng: np.random.Generator | None = None,
+                readout: Callable | None = None) -> dict:
+    """One episode; returns its score and per-step timings (seconds) and bytes.
+
+    ``readout(result) -> z`` replaces ``result.expval`` (restless decoding) when given.
+    """
     import jax
 
     params, j_reset, j_step = env
@@ -222,7 +226,7 @@ def run_episode(*, policy: HybridPolicy, compiler: StepCompiler, backend, env, k
         t2 = time.perf_counter()
         result = backend.execute(artifacts)
         t3 = time.perf_counter()
-        z = result.expval
+        z = result.expval if readout is None else readout(result)
         logits = policy.head(z)
         if sample_actions:
             p = np.exp(logits - logits.max())
@@ -307,12 +311,14 @@ def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration:
                 if i > 0:
                     backend.setup(programs[shots])
                 rng = np.random.default_rng(args.seed_shots)
+                readout = _restless_readout(args, programs[shots]) if name == "emulator" \
+                    else None
                 eps = []
                 t_start = time.perf_counter()
                 for e in range(episodes):
                     key = jax.random.fold_in(jax.random.key(env_seed), e)
                     eps.append(run_episode(policy=policy, compiler=compiler, backend=backend,
-                                           env=env, key=key, rng=rng,
+                                           env=env, key=key, rng=rng, readout=readout,
                                            sample_actions=args.sample_actions))
                     if progress:
                         print(f"  {name:>9} {shots:>5} shots  episode {e + 1}/{episodes}: "
@@ -325,6 +331,23 @@ def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration:
             except Exception as e:  # noqa: BLE001 - close the others; keep the first error
                 print(f"warning: closing backend {name} failed: {e}", file=sys.stderr)
     return {"rows": rows, "policy": policy}
+
+
+def _restless_readout(args, program) -> Callable | None:
+    """``--restless``: ⟨Z⟩ from the emulator's per-shot record, by ``--restless-decode``."""
+    if not getattr(args, "restless", False):
+        return None
+    from qjax.hardware import restless
+    from qjax.quantum.noise import NoiseProfile
+
+    cal = program.calibration
+    gap_s = (cal.readout_duration_us + program.reset_wait_us) * 1e-6
+    model = restless.model_from_noise(NoiseProfile.from_name(args.noise), gap_s)
+    mode = getattr(args, "restless_decode", None) or "xor"
+    if mode == "mitigate":
+        restless.check_mitigation(model)
+    return lambda res: restless.step_expval(res.info["record"], res.info["previous"], mode,
+                                            model)
 
 
 def _row(name: str, program, eps: list[dict], wall_s: float) -> dict:
@@ -502,7 +525,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument_group("iqm backend (Qiskit + IQM's standard stack)").add_argument(
         "--iqm-url", metavar="URL", help="IQM server URL (default: offline IQMFakeAdonis)")
     p.add_argument("--calibration", type=Path, help="calibration JSON/YAML (default Table A1)")
-    p.add_argument("--restless", action="store_true", help="emulator: restless shots")
+    p.add_argument("--restless", action="store_true", help="emulator: restless shots (no "
+                   "reset; the qubit's state carries from shot to shot)")
+    p.add_argument("--restless-decode", choices=("xor", "none", "mitigate"),
+                   help="with --restless: xor = each outcome XOR the previous recorded one "
+                   "(default), none = raw outcomes, mitigate = xor + the unbiased ⟨Z⟩ "
+                   "estimator (docs/restless.md)")
     p.add_argument("--levels", type=int, choices=(2, 3), default=2, help="emulator levels")
     p.add_argument("--sample-actions", action="store_true", help="sample instead of greedy")
     p.add_argument("--seed-env", type=int, default=0, help="seed of the episodes' resets")
@@ -530,6 +558,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(f"{'/'.join(given)} configure --backend zhinst, which is not selected")
     if (args.restless or args.levels != 2) and "emulator" not in args.backend:
         p.error("--restless and --levels configure --backend emulator, which is not selected")
+    if args.restless_decode is not None and not args.restless:
+        p.error("--restless-decode decodes --restless shots; add --restless")
     if args.iqm_url is not None and "iqm" not in args.backend:
         p.error("--iqm-url configures --backend iqm, which is not selected")
     for opt in args.backend_opt or []:
@@ -608,7 +638,9 @@ def _main(args) -> dict:
     report = {
         "agent": policy.source, "theta": policy.theta, "calibration": cal.to_dict(),
         "mode": args.mode, "noise": args.noise, "frequency_hz": args.frequency,
-        "reset_wait_us": args.reset_wait_us, "restless": args.restless, "levels": args.levels,
+        "reset_wait_us": args.reset_wait_us, "restless": args.restless,
+        "restless_decode": (args.restless_decode or "xor") if args.restless else None,
+        "levels": args.levels,
         "greedy": not args.sample_actions, "max_steps": max_steps,
         "header_version": args.header_version,
         "wall_s": time.perf_counter() - t0, "rows": res["rows"], "table": table,

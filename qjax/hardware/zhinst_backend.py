@@ -602,6 +602,7 @@ class ZhinstBackend:
         self._program = program
         self._failed = None
         self._steps = 0
+        self._last_read = 0  # restless decoding: the last recorded outcome
 
     def _connect(self):
         cfg = self.config
@@ -667,7 +668,7 @@ class ZhinstBackend:
             raise ZhinstError(f"step {self._steps} refused before upload: {e}") from e
         timeout = cfg.run_timeout_s or (5.0 + 2.0 * program.device_time_s)
         transfer_s: dict[str, float] = {}
-        ones = None
+        ones = record = None
         try:
             for tr in plan:
                 t0 = time.perf_counter()
@@ -676,6 +677,7 @@ class ZhinstBackend:
                     self._check_ct_status(value)
                 elif tr.read is not None:
                     ones = decode_results(value, program.shots)
+                    record = np.rint(np.asarray(value, float)).astype(np.uint8)
                 transfer_s[tr.name] = time.perf_counter() - t0
         except ZhinstError as e:
             self._fail(f"step {self._steps} at '{tr.name}': {e}")
@@ -694,7 +696,14 @@ class ZhinstBackend:
             upload_bytes=sum(tr.nbytes for tr in plan[:2 if program.mode == "waveforms" else 1]),
             device_s=program.device_time_s, execute_s=time.perf_counter() - t_start,
             info={"transfer_s": transfer_s, "n_transfers": len(plan),
-                  "hdawg": cfg.hdawg, "uhfqa": cfg.uhfqa})
+                  "hdawg": cfg.hdawg, "uhfqa": cfg.uhfqa,
+                  # the single-shot record (averages 1, thresholded) for restless decoding
+                  "record": record, "previous": self._previous(record)})
+
+    def _previous(self, record) -> int:
+        """The last recorded outcome before this step's record (0 after setup)."""
+        prev, self._last_read = self._last_read, int(record[-1])
+        return prev
 
     def _check_ct_status(self, status) -> None:
         status = int(status)

@@ -216,3 +216,30 @@ def test_program_mismatch_and_lifecycle():
         noisy.setup(prog)
         counts.append([noisy.execute(step).ones for _ in range(5)])
     assert counts[0] == counts[1] and len(set(counts[0])) > 1
+
+
+def test_restless_record_carries_across_steps_with_table_a1_assignment_errors():
+    # identity circuit (b1 = 0, b2 = -pi/2, theta = 0: RY(pi/2) RY(-pi/2)) after a long
+    # wait: every shot is a true 0, read as 1 with Table A1's P(1|0); then the pi circuit
+    # (b2 = +pi/2) with the same wait: true 1 (less the decay in the pulses), read as 0 with
+    # P(0|1). The record is the shot-by-shot vector; the previous outcome carries over.
+    noise = NoiseProfile.vtt_q5()
+    shots = 20_000
+    comp = StepCompiler(Calibration(reset_wait_us=398.0))
+    be = make_backend("emulator", restless=True, noise=noise, seed=9)
+    be.setup(comp.program(shots=shots))
+    e0, e1 = float(noise.p1_given_0), float(noise.p0_given_1)
+    assert (e0, e1) == (0.0295, 0.0615)
+    prev = 0
+    for b2 in (-math.pi / 2, math.pi / 2, -math.pi / 2):
+        r = be.execute(comp.compile(np.array([0.0, b2, 0.0]), 0.0))
+        rec = r.info["record"]
+        assert rec.dtype == np.uint8 and rec.shape == (shots,) and int(rec.sum()) == r.ones
+        assert r.info["previous"] == prev
+        prev = int(rec[-1])
+        p = r.info["p_one_true"]
+        p_read = e0 * (1 - p) + (1 - e1) * p
+        assert abs(r.ones - shots * p_read) < 5 * math.sqrt(shots * p_read * (1 - p_read))
+        assert p < 0.01 or 0.98 < p < 1.0  # identity or pi, less decoherence in the pulses
+    be.setup(comp.program(shots=shots))  # a new program starts from |0>, previous 0
+    assert be.execute(comp.compile(np.zeros(3), 0.0)).info["previous"] == 0

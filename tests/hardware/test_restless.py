@@ -1,0 +1,187 @@
+"""Restless decoding and mitigation against brute-force float64 enumeration and the emulator."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from qjax.hardware import Calibration, make_backend
+from qjax.hardware import restless as R
+from qjax.hardware.compile import StepCompiler
+from qjax.quantum.noise import NoiseProfile
+
+VTT = NoiseProfile.vtt_q5()
+
+
+def vtt_model(reset_wait_us=0.0):
+    cal = Calibration.vtt_q5()
+    return R.model_from_noise(VTT, (cal.readout_duration_us + reset_wait_us) * 1e-6)
+
+
+def test_decode_is_xor_with_the_previous_recorded_outcome():
+    rng = np.random.default_rng(0)
+    r = rng.integers(0, 2, 50)
+    for prev in (0, 1):
+        want = [int(r[0]) ^ prev] + [int(r[n]) ^ int(r[n - 1]) for n in range(1, 50)]
+        assert R.decode(r, prev).tolist() == want
+    # a qubit that always starts where the last shot left it and is flipped by a pi pulse
+    # reads 1, 0, 1, 0, ...: decoded, every shot is a 1 (the pi pulse's reset statistics)
+    assert R.decode([1, 0, 1, 0, 1], 0).tolist() == [1] * 5
+    for bad, prev in (([0, 2], 0), ([], 0), ([[0, 1]], 0), ([0, 1], 2)):
+        with pytest.raises(ValueError):
+            R.decode(bad, prev)
+
+
+def brute_force_moments(mode, p0, p1, model, shots, start):
+    """Mean and variance of the estimate by summing over every (true, recorded) path."""
+    s, e0, e1 = model
+    read1 = (e0, 1 - e1)
+    mean = second = 0.0
+    for m0, r0 in itertools.product((0, 1), repeat=2):
+        w0 = start[2 * m0 + r0]
+        if w0 == 0:
+            continue
+        for ms in itertools.product((0, 1), repeat=shots):
+            pm, prev_m = w0, m0
+            for m in ms:
+                t = p0 if prev_m == 0 else s * p1 + (1 - s) * p0
+                pm *= t if m else 1 - t
+                prev_m = m
+            for rs in itertools.product((0, 1), repeat=shots):
+                pr = pm
+                for m, r in zip(ms, rs):
+                    pr *= read1[m] if r else 1 - read1[m]
+                if mode == "none":
+                    z = R.raw_expval(rs)
+                elif mode == "xor":
+                    z = R.decoded_expval(rs, r0)
+                else:
+                    z = R.mitigated_expval(rs, model)
+                mean += pr * z
+                second += pr * z * z
+    return mean, second - mean**2
+
+
+@pytest.mark.parametrize("mode", R.DECODE_MODES)
+def test_moments_recursion_equals_brute_force_enumeration(mode):
+    model = R.RestlessModel(0.8, 0.07, 0.12)
+    start = (0.1, 0.2, 0.3, 0.4)
+    for p0, p1 in ((0.3, 0.65), (0.9, 0.1)):
+        got = R.moments(mode, p0=p0, p1=p1, model=model, shots=4, start=start)
+        want = brute_force_moments(mode, p0, p1, model, 4, start)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-13)
+
+
+def test_mitigation_is_unbiased_and_the_xor_decoder_is_not():
+    # for a unitary (p1 = 1 - p0) the estimator's exact mean is 1 - 2 p0 for every survival
+    # above 1/2, readout error, shot count and start state; the XOR decoder's mean is not
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        p = rng.uniform(0, 1)
+        model = R.RestlessModel(rng.uniform(0.55, 1.0), rng.uniform(0, 0.1), rng.uniform(0, 0.1))
+        start = rng.dirichlet(np.ones(4))
+        shots = int(rng.integers(2, 300))
+        mean, var = R.moments("mitigate", p0=p, p1=1 - p, model=model, shots=shots, start=start)
+        assert mean == pytest.approx(1 - 2 * p, abs=1e-12)
+        assert var > 0
+    # VTT Q5 restless: the XOR decoder's stationary bias (closed form) is what the chain gives
+    m = vtt_model()
+    for p in (0.05, 0.3, 0.7, 0.95):
+        mean, _ = R.moments("xor", p0=p, p1=1 - p, model=m, shots=5000)
+        assert mean - (1 - 2 * p) == pytest.approx(R.xor_bias(p, m), abs=1e-3)
+        assert abs(R.xor_bias(p, m)) > 0.05
+    # no decay, no readout error: XOR is exact (the physics fact alone)
+    assert R.xor_bias(0.3, R.RestlessModel(1.0)) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_mitigation_refuses_survival_at_or_below_one_half():
+    with pytest.raises(ValueError, match="survival"):
+        R.mitigated_expval([0, 1, 1], R.RestlessModel(0.5, 0.03, 0.06))
+    with pytest.raises(ValueError, match="survival"):
+        R.check_mitigation(vtt_model(reset_wait_us=20.0))  # exp(-21/22.94) = 0.40
+    with pytest.raises(ValueError, match="2 shots"):
+        R.mitigated_expval([1], vtt_model())
+    R.check_mitigation(vtt_model())
+
+
+def held_out_inputs(n):
+    rng = np.random.default_rng(20261216)  # no other test draws from this seed
+    return rng.uniform(-1.4, 1.4, (n, 3)), rng.uniform(-8, 8, n)
+
+
+def test_mitigated_expval_matches_the_emulator_truth_within_5_sigma():
+    # one restless stream (reset wait 0) through 16 circuits: the state and the previous
+    # record carry from step to step. Truth: the emulator's exact 1 - 2 P(1 | start |0>).
+    shots = 2000
+    comp = StepCompiler(Calibration.vtt_q5(reset_wait_us=0.0))
+    be = make_backend("emulator", noise=VTT, restless=True, seed=7)
+    be.setup(comp.program(shots=shots))
+    model = vtt_model()
+    beta, theta = held_out_inputs(16)
+    dev, var, bias_gate, prev = [], [], [], 0
+    for b, t in zip(beta, theta):
+        r = be.execute(comp.compile(b, t))
+        assert r.info["previous"] == prev
+        prev = int(r.info["record"][-1])
+        assert r.info["survival"] == pytest.approx(model.survival, rel=1e-3)
+        p0, p1 = r.info["p_one_true"], r.info["p_one_from_one"]
+        z_hat = R.mitigated_expval(r.info["record"], model)
+        mean_u, v = R.moments("mitigate", p0=p0, p1=1 - p0, model=model, shots=shots)
+        mean_g, _ = R.moments("mitigate", p0=p0, p1=p1, model=model, shots=shots)
+        dev.append(z_hat - mean_u)
+        var.append(v)
+        bias_gate.append(mean_g - mean_u)  # decay during the pulses: p1 < 1 - p0
+    dev, sd = np.array(dev), np.sqrt(var)
+    assert mean_u == pytest.approx(1 - 2 * p0, abs=1e-12)
+    assert np.max(np.abs(dev) / sd) < 5
+    pooled_sd = math.sqrt(np.sum(var))
+    assert abs(dev.sum()) < 5 * pooled_sd
+    # the model's one neglected term is well inside the tolerance
+    assert abs(np.sum(bias_gate)) < pooled_sd
+    # the raw restless outcomes are far off the truth on the same inputs (VTT Q5, 2000 shots)
+    r = be.execute(comp.compile(beta[0], theta[0]))
+    z_true = 1 - 2 * r.info["p_one_true"]
+    assert abs(R.raw_expval(r.info["record"]) - z_true) > 0.2
+
+
+@pytest.mark.parametrize("mode", ["none", "xor"])
+def test_raw_and_decoded_streams_match_the_chain_model(mode):
+    # fresh setup per input (first shot after true 0 recorded 0), own seed per input
+    shots = 1500
+    comp = StepCompiler(Calibration.vtt_q5(reset_wait_us=0.0))
+    model = vtt_model()
+    beta, theta = held_out_inputs(8)
+    dev, var = [], []
+    for i, (b, t) in enumerate(zip(beta, theta)):
+        be = make_backend("emulator", noise=VTT, restless=True, seed=100 + i)
+        be.setup(comp.program(shots=shots))
+        r = be.execute(comp.compile(b, t))
+        assert r.info["previous"] == 0
+        z = R.step_expval(r.info["record"], r.info["previous"], mode)
+        mean, v = R.moments(mode, p0=r.info["p_one_true"], p1=r.info["p_one_from_one"],
+                            model=model, shots=shots)
+        dev.append(z - mean)
+        var.append(v)
+    assert np.max(np.abs(dev) / np.sqrt(var)) < 5
+    assert abs(np.sum(dev)) < 5 * math.sqrt(np.sum(var))
+
+
+def test_run_refuses_bad_restless_flags(capsys, tiny_checkpoint):
+    from qjax.hardware import run
+
+    with pytest.raises(SystemExit) as e:
+        run.parse_args(["--restless-decode", "xor"])
+    assert e.value.code == 2
+    assert "add --restless" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        run.parse_args(["--restless", "--restless-decode", "majority"])
+    capsys.readouterr()
+    # a reset wait that leaves s <= 1/2: refused before any episode
+    with pytest.raises(SystemExit) as e:
+        run.main(["--restless", "--restless-decode", "mitigate", "--reset-wait-us", "30",
+                  "--checkpoint", str(tiny_checkpoint), "--seed", "7", "--episodes", "1",
+                  "--shots", "8", "--quiet", "--out", str(tiny_checkpoint / "out")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "error: restless mitigation needs survival" in err and "episode" not in err
