@@ -261,3 +261,126 @@ def moments(mode: str, *, p0: float, p1: float, model: RestlessModel, shots: int
         alpha = alpha @ k
     mean_s, var_s = m1.sum(), m2.sum() - m1.sum() ** 2
     return offset + scale * mean_s, scale * scale * var_s
+
+
+# ---------------------------------------------------------------------------- tables
+_DECODE_LABELS = {"none": "restless raw", "xor": "restless XOR",
+                  "mitigate": "restless XOR + mitigation"}
+DOC_BEGIN = "<!-- restless-table:begin (generated: python -m qjax.hardware.restless) -->"
+DOC_END = "<!-- restless-table:end -->"
+
+
+def config_label(report: dict) -> str:
+    """The column name of one ``python -m qjax.hardware.run`` report."""
+    if report.get("restless"):
+        return _DECODE_LABELS[report.get("restless_decode") or "xor"]
+    return f"reset {report['reset_wait_us']:g} µs"
+
+
+def results(reports: list[dict], backend: str = "emulator") -> dict:
+    """One row per (configuration, shot count) from several run reports (their ``rows``)."""
+    rows = []
+    for rep in reports:
+        label = config_label(rep)
+        for r in rep["rows"]:
+            if r["backend"] != backend:
+                continue
+            rows.append({"config": label, "backend": backend, "shots": r["shots"],
+                         "score_mean": r["score_mean"], "score_std": r["score_std"],
+                         "episodes": r["episodes"], "device_it_s": r["device_it_s"],
+                         "reset_wait_us": rep["reset_wait_us"], "noise": rep["noise"],
+                         "frequency_hz": rep["frequency_hz"],
+                         "paper_score": r.get("paper_score")})
+    return {"rows": rows}
+
+
+def score_table(res: dict) -> str:
+    """Markdown: score mean ± std per shot count (rows) and configuration (columns)."""
+    configs = list(dict.fromkeys(r["config"] for r in res["rows"]))
+    shots = sorted({r["shots"] for r in res["rows"]})
+    by = {(r["config"], r["shots"]): r for r in res["rows"]}
+    lines = ["| shots | " + " | ".join(configs) + " | paper (VTT Q5) |",
+             "|---:|" + "---:|" * (len(configs) + 1)]
+    for n in shots:
+        cells = []
+        for c in configs:
+            r = by.get((c, n))
+            cells.append(f"{r['score_mean']:.1f} ± {r['score_std']:.1f}" if r else "–")
+        paper = next((by[(c, n)]["paper_score"] for c in configs if (c, n) in by), None)
+        lines.append(f"| {n} | " + " | ".join(cells) + " | "
+                     + (f"{paper:.0f}" if paper is not None else "–") + " |")
+    eps = sorted({r["episodes"] for r in res["rows"]})
+    dev = {c: by[(c, shots[-1])]["device_it_s"] for c in configs if (c, shots[-1]) in by}
+    lines.append("")
+    lines.append(f"(episodes per cell: {', '.join(map(str, eps))}; device-limited it/s at "
+                 f"{shots[-1]} shots: "
+                 + ", ".join(f"{c} {v:.1f}" for c, v in dev.items()) + ")")
+    return "\n".join(lines)
+
+
+def bias_table(model: RestlessModel, shots: int, ps=(0.05, 0.2, 0.35, 0.5, 0.65, 0.8, 0.95)
+               ) -> str:
+    """Markdown: the XOR decoder's bias and each estimate's standard deviation, per ⟨Z⟩."""
+    g = 1.0 - model.p1_given_0 - model.p0_given_1
+    lines = [(f"| ⟨Z⟩ | reset mean ({shots}, readout errors) | σ reset | raw restless mean | "
+              "XOR bias | σ XOR | σ mitigated |"), "|---:|---:|---:|---:|---:|---:|---:|"]
+    for p in ps:
+        raw, _ = moments("none", p0=p, p1=1 - p, model=model, shots=shots)
+        _, v_x = moments("xor", p0=p, p1=1 - p, model=model, shots=shots)
+        _, v_m = moments("mitigate", p0=p, p1=1 - p, model=model, shots=shots)
+        pr = model.p1_given_0 + g * p
+        sd_reset = 2 * math.sqrt(pr * (1 - pr) / shots)
+        lines.append(f"| {1 - 2 * p:+.2f} | {1 - 2 * pr:+.3f} | {sd_reset:.3f} | {raw:+.3f} | "
+                     f"{xor_bias(p, model):+.3f} | {math.sqrt(v_x):.3f} | "
+                     f"{math.sqrt(v_m):.3f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+    """``python -m qjax.hardware.restless RUN_JSON ... [--json OUT] [--doc FILE]``.
+
+    Gathers the run reports of ``python -m qjax.hardware.run`` (one per configuration) into
+    one ``results`` JSON, prints the score table, and with ``--doc`` rewrites the block
+    between :data:`DOC_BEGIN` and :data:`DOC_END` of that markdown file.
+    """
+    import argparse
+    import json
+    from pathlib import Path
+
+    from qjax.hardware.calibration import Calibration
+    from qjax.quantum.noise import NoiseProfile
+
+    p = argparse.ArgumentParser(prog="python -m qjax.hardware.restless",
+                                description=main.__doc__.split("\n\n")[0])
+    p.add_argument("reports", type=Path, nargs="+", help="hardware_*.json of run")
+    p.add_argument("--json", type=Path, help="write the gathered results JSON here")
+    p.add_argument("--doc", type=Path, help="markdown file whose generated block to rewrite")
+    args = p.parse_args(argv)
+    try:
+        reports = [json.loads(f.read_text()) for f in args.reports]
+        res = results(reports)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        p.exit(2, f"error: {e}\n")
+    if not res["rows"]:
+        p.exit(2, "error: the reports hold no emulator rows\n")
+    noise = reports[0]["noise"]
+    cal = Calibration.vtt_q5()
+    model = model_from_noise(NoiseProfile.from_name(noise), cal.readout_duration_us * 1e-6)
+    table = score_table(res)
+    block = "\n".join([DOC_BEGIN, "", table, "", (f"XOR decoder and estimator spread, noise "
+                       f"{noise}, reset wait 0 (s = {model.survival:.4f}), 1024 shots (exact, "
+                       "`restless.moments`):"), "", bias_table(model, 1024), "", DOC_END])
+    print(block)
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2))
+    if args.doc:
+        text = args.doc.read_text()
+        if DOC_BEGIN not in text or DOC_END not in text:
+            p.exit(2, f"error: {args.doc} has no generated block ({DOC_BEGIN} ... {DOC_END})\n")
+        head, rest = text.split(DOC_BEGIN, 1)
+        args.doc.write_text(head + block + rest.split(DOC_END, 1)[1])
+    return res
+
+
+if __name__ == "__main__":
+    main()

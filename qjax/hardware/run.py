@@ -489,6 +489,16 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def _reset_wait_arg(text: str):
+    """``--reset-wait-us``: a number of µs, or ``auto``."""
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected µs or 'auto', got {text!r}") from None
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m qjax.hardware.run", description=__doc__.split(
         "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -502,9 +512,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--mode", choices=("waveforms", "ct"), default="waveforms",
                    help="waveforms: 3 new I/Q waveforms + table per step (the paper's); ct: "
                    "one fixed pulse, amplitude/phase in the command table")
-    p.add_argument("--reset-wait-us", type=float,
+    p.add_argument("--reset-wait-us", type=_reset_wait_arg,
                    help="passive reset wait per shot (µs; default: the calibration's, "
-                   f"{RESET_WAIT_OPTIMISED_US:g} without --calibration)")
+                   f"{RESET_WAIT_OPTIMISED_US:g} without --calibration), or 'auto': the "
+                   "shortest wait within 0.5 pp of the saturated readout fidelity in a "
+                   "reset-wait sweep on the emulator with --noise (qjax.hardware.reset_sweep)")
     p.add_argument("--noise", default="vtt_q5", help="noise preset of the emulator "
                    "(vtt_q5, fake_adonis, noiseless)")
     p.add_argument("--backend", nargs="+", default=["emulator"],
@@ -545,9 +557,9 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(f"--shots must be >= 1, got {args.shots}")
     if args.episodes < 1:
         p.error("--episodes must be >= 1")
-    if args.reset_wait_us is not None and not (math.isfinite(args.reset_wait_us)
-                                               and args.reset_wait_us >= 0):
-        p.error("--reset-wait-us must be >= 0")
+    if args.reset_wait_us not in (None, "auto") and not (math.isfinite(args.reset_wait_us)
+                                                         and args.reset_wait_us >= 0):
+        p.error("--reset-wait-us must be >= 0 or 'auto'")
     for b in args.backend:
         if b not in BACKENDS:
             p.error(f"unknown backend {b!r}; known: {', '.join(BACKENDS)}")
@@ -600,6 +612,16 @@ def _main(args) -> dict:
         raise ValueError(f"calibration {args.calibration}: {e}") from None
     if args.reset_wait_us is None:
         args.reset_wait_us = cal.reset_wait_us
+    auto = None
+    if args.reset_wait_us == "auto":
+        from qjax.hardware.reset_sweep import auto_reset_wait
+
+        auto = auto_reset_wait(noise=args.noise, calibration=cal, seed=args.seed_shots)
+        args.reset_wait_us = auto["reset_wait_us"]
+        print(f"--reset-wait-us auto: {args.reset_wait_us:g} µs (readout fidelity within "
+              f"{auto['tolerance']:g} of the saturated {auto['saturated_fidelity']:.4f}, "
+              f"{auto['shots_per_point']} shots per wait, emulator, noise {args.noise})",
+              file=sys.stderr)
     if args.dry_run:
         comp = StepCompiler(cal, mode=args.mode, header_version=args.header_version)
         program = comp.program(shots=args.shots[0], reset_wait_us=args.reset_wait_us)
@@ -638,7 +660,7 @@ def _main(args) -> dict:
     report = {
         "agent": policy.source, "theta": policy.theta, "calibration": cal.to_dict(),
         "mode": args.mode, "noise": args.noise, "frequency_hz": args.frequency,
-        "reset_wait_us": args.reset_wait_us, "restless": args.restless,
+        "reset_wait_us": args.reset_wait_us, "reset_wait_auto": auto, "restless": args.restless,
         "restless_decode": (args.restless_decode or "xor") if args.restless else None,
         "levels": args.levels,
         "greedy": not args.sample_actions, "max_steps": max_steps,
