@@ -185,3 +185,37 @@ def test_run_refuses_bad_restless_flags(capsys, tiny_checkpoint):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "error: restless mitigation needs survival" in err and "episode" not in err
+
+
+def fake_report(restless, decode, wait, scores):
+    rows = [{"backend": "emulator", "shots": n, "score_mean": float(np.mean(sc)),
+             "score_std": float(np.std(sc)), "episodes": len(sc), "device_it_s": 1.0 / n,
+             "paper_score": {128: 143.0, 1024: 500.0}.get(n)} for n, sc in scores.items()]
+    return {"restless": restless, "restless_decode": decode, "reset_wait_us": wait,
+            "noise": "vtt_q5", "frequency_hz": 50.0, "rows": rows}
+
+
+def test_score_table_and_doc_block_come_from_the_reports(tmp_path):
+    import json
+
+    reps = [fake_report(False, None, 220.0, {128: [100, 200], 1024: [500, 500]}),
+            fake_report(True, "mitigate", 0.0, {128: [20, 30], 1024: [480, 500]})]
+    res = R.results(reps)
+    assert [(r["config"], r["shots"]) for r in res["rows"]] == [
+        ("reset 220 µs", 128), ("reset 220 µs", 1024), ("restless XOR + mitigation", 128),
+        ("restless XOR + mitigation", 1024)]
+    table = R.score_table(res)
+    assert "| 128 | 150.0 ± 50.0 | 25.0 ± 5.0 | 143 |" in table
+    assert "| 1024 | 500.0 ± 0.0 | 490.0 ± 10.0 | 500 |" in table
+    files = []
+    for i, rep in enumerate(reps):
+        files.append(tmp_path / f"r{i}.json")
+        files[-1].write_text(json.dumps(rep))
+    doc = tmp_path / "doc.md"
+    doc.write_text(f"head\n{R.DOC_BEGIN}\nold numbers\n{R.DOC_END}\ntail\n")
+    R.main([*map(str, files), "--doc", str(doc), "--json", str(tmp_path / "res.json")])
+    text = doc.read_text()
+    assert text.startswith("head\n") and text.endswith("tail\n") and "old numbers" not in text
+    assert table in text and json.loads((tmp_path / "res.json").read_text()) == res
+    with pytest.raises(SystemExit):
+        R.main([str(tmp_path / "missing.json")])
