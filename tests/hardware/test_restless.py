@@ -219,3 +219,33 @@ def test_score_table_and_doc_block_come_from_the_reports(tmp_path):
     assert table in text and json.loads((tmp_path / "res.json").read_text()) == res
     with pytest.raises(SystemExit):
         R.main([str(tmp_path / "missing.json")])
+
+
+def test_zhinst_backend_returns_the_uhfqa_single_shot_record():
+    # the recording fake data server of the zhinst tests: its UHFQA result vector is the
+    # record, in shot order, and "previous" is the last bit of the step before
+    from hardware.test_zhinst_backend import FakeDataServer, _config, _factory, _program
+
+    from qjax.hardware.zhinst_backend import ZhinstBackend
+
+    vectors = []
+
+    def results(server):
+        n = int(server.values[f"/{_config().uhfqa}/qas/0/result/length"])
+        vectors.append((server.rng.random(n) < 0.4).astype(float))
+        return vectors[-1]
+
+    comp, prog = _program("waveforms", shots=100)
+    be = ZhinstBackend(config=_config(), session_factory=_factory(FakeDataServer(
+        results=results)))
+    be.setup(prog)
+    prev = 0
+    for t in (0.1, 0.9, 2.0):
+        r = be.execute(comp.compile([0.1, 0.2, 0.3], t))
+        rec = r.info["record"]
+        assert rec.dtype == np.uint8 and np.array_equal(rec, vectors[-1])
+        assert r.info["previous"] == prev and r.ones == int(rec.sum())
+        assert R.decode(rec, prev).tolist() == [int(a) ^ int(b) for a, b in
+                                                zip(rec, [prev, *rec[:-1]])]
+        prev = int(rec[-1])
+    be.close()
