@@ -13,6 +13,10 @@ Rx(theta) - measure Z`` with encoding angles ``beta = (b1, b2, b3)``:
 * :func:`pqc_prx_pulses` its three native PRX pulses, :func:`wrap_angle` the angle wrap, and
   :func:`to_qiskit` / :func:`to_qiskit_prx` the Qiskit circuits.
 
+Any few-qubit circuit: :func:`from_qiskit` turns a parametrised Qiskit circuit into a
+:class:`Circuit` (``<Z_i>``, ``<Z_i Z_j>``, counts, parameter-shift gradients, export back),
+with IQM fake-backend noise from :class:`DeviceNoise`.
+
 The submodules hold the rest: :mod:`~qjax.quantum.gates` (gate matrices),
 :mod:`~qjax.quantum.circuit` (statevector and density paths, ``sincos``),
 :mod:`~qjax.quantum.noise` (channels, presets, readout), :mod:`~qjax.quantum.shots`,
@@ -21,6 +25,8 @@ The submodules hold the rest: :mod:`~qjax.quantum.gates` (gate matrices),
 
 from qjax.quantum import gates
 from qjax.quantum.circuit import expval
+from qjax.quantum.circuits import Circuit, from_qiskit
+from qjax.quantum.device_noise import DeviceNoise
 from qjax.quantum.noise import NoiseProfile, mitigate_prob_one, prob_one
 from qjax.quantum.prx import pqc_prx_pulses, wrap_angle
 from qjax.quantum.qiskit_export import to_qiskit, to_qiskit_prx
@@ -33,9 +39,12 @@ from qjax.quantum.shots import (
 )
 
 __all__ = [
+    "Circuit",
+    "DeviceNoise",
     "NoiseProfile",
     "estimate_from_prob_one",
     "expval",
+    "from_qiskit",
     "gates",
     "mitigate_prob_one",
     "observed_shot_expval",
