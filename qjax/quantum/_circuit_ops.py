@@ -33,8 +33,8 @@ def angles(circuit, x, w):
         raise ValueError(f"inputs must have a last axis of size {circuit.n_inputs}, got "
                          f"shape {x.shape}")
     batch = x.shape[:-1]
-    xf = x.reshape((-1, circuit.n_inputs)).T  # (n_inputs, B)
-    size = xf.shape[1]
+    size = math.prod(batch)
+    xf = x.reshape((size, circuit.n_inputs)).T  # (n_inputs, B)
     rows = []
     for op in circuit.ops:
         a = op.angle

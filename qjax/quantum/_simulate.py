@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -157,6 +158,9 @@ def _statevector(circuit, A):
             psi = _apply1(psi, op.qubits[0], _u2(op, sc))
         else:
             psi = _apply2(psi, op, sc, n, 0)
+        # one kernel per gate: XLA would otherwise fuse the whole chain and recompute each
+        # gate's output once per slice that reads it (2x per gate)
+        psi = jax.lax.optimization_barrier(psi)
     return psi
 
 

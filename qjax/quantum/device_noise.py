@@ -20,12 +20,13 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from qjax.quantum.noise import _FAKE_ADONIS, FAKE_ADONIS_PRX_NS
 
-__all__ = ["FAKE_ADONIS_COUPLERS", "FAKE_ADONIS_CZ_NS", "DeviceNoise", "MAX_NOISY_QUBITS"]
+__all__ = ["FAKE_ADONIS_COUPLERS", "FAKE_ADONIS_CZ_NS", "MAX_NOISY_QUBITS", "DeviceNoise"]
 
 #: CZ depolarizing parameter per coupler of ``IQMFakeAdonis()`` (iqm-client 36.0.0; tested
 #: against the installed package) and the CZ duration (ns).
@@ -150,7 +151,7 @@ def noisy_probs(circuit, A, noise: DeviceNoise):
     cdt = jnp.result_type(A.dtype, jnp.complex64)
     rho = jnp.zeros((2,) * (2 * n) + batch, cdt).at[(0,) * (2 * n)].set(1.0)
     for op, sc in zip(circuit.ops, _half_sincos(circuit, A)):
-        rho = density_step(rho, op, sc, n)
+        rho = jax.lax.optimization_barrier(density_step(rho, op, sc, n))  # see _statevector
         if op.native_end == "prx":
             (q,) = op.qubits
             rho = _relax_depolarize(rho, q, n, noise.prx_ns, noise.t1_ns[q], noise.t2_ns[q],

@@ -1,0 +1,140 @@
+"""Circuits/s of ``qjax.quantum.from_qiskit`` circuits vs PennyLane, and the ``paper`` circuit
+imported from Qiskit vs the closed form ``qjax.quantum.expval``.
+
+    python -m benchmarks.circuit_import_speed [--quick] [--out runs/benchmarks/circuit_import_speed.json]
+
+Random circuits on 1, 2 and 4 qubits (depth 6 per qubit, over h, sx, s, rx, ry, rz, r, u,
+cz, cx, rzz; two inputs and three weights, angles linear in one of them), ``<Z_i>`` of
+every qubit for a batch of inputs at one weight vector. Columns: ``qjax``:
+``jax.jit(circuit.expval)`` on the batch; ``pennylane``: the same primitive gates in a
+``default.qubit`` QNode (interface ``"jax"``) under ``jax.jit(jax.vmap(.))``. ``paper``:
+``from_qiskit`` of the paper's Qiskit template (``H Rz Ry Rz Rx``, inputs ``b1 b2 b3``,
+weight ``theta``) vs ``jax.jit(qjax.quantum.expval)``. Both peers of a row are timed in
+the same process (medians of repeated blocking calls, after compilation), so the ratios
+survive a loaded machine; absolute rates do not.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks._common import base_parser, fmt_rate, optional_import, time_call, write_json
+from qjax.quantum import expval, from_qiskit
+
+SIZES = (1, 2, 4)
+GATES_1Q = ("h", "sx", "s", "rx", "ry", "rz", "r", "u")
+GATES_2Q = ("cz", "cx", "rzz")
+
+
+def random_qiskit_circuit(n: int, seed: int, depth_per_qubit: int = 6):
+    """``(QuantumCircuit, inputs, weights)``: a random circuit as described above."""
+    from qiskit import QuantumCircuit
+    from qiskit.circuit import ParameterVector
+
+    rng = np.random.default_rng(seed)
+    x, w = ParameterVector("x", 2), ParameterVector("w", 3)
+
+    def angle():
+        p = (x if rng.integers(2) else w)
+        return float(rng.uniform(0.5, 2)) * p[int(rng.integers(len(p)))] + float(
+            rng.uniform(-1, 1))
+
+    qc = QuantumCircuit(n)
+    for _ in range(depth_per_qubit * n):
+        gates = GATES_1Q + (GATES_2Q if n > 1 else ())
+        g = gates[rng.integers(len(gates))]
+        if g in GATES_2Q:
+            a, b = (int(v) for v in rng.choice(n, 2, replace=False))
+            qc.rzz(angle(), a, b) if g == "rzz" else getattr(qc, g)(a, b)
+        else:
+            k = {"rx": 1, "ry": 1, "rz": 1, "r": 2, "u": 3}.get(g, 0)
+            getattr(qc, g)(*[angle() for _ in range(k)], int(rng.integers(n)))
+    return qc, x, w
+
+
+def pennylane_fn(qml, circuit):
+    """The circuit's primitive ops as a PennyLane QNode ``f(x (2,), w (3,)) -> <Z_i>``."""
+    fixed = {"h": qml.Hadamard, "x": qml.PauliX, "y": qml.PauliY, "z": qml.PauliZ,
+             "s": qml.S, "sx": qml.SX, "t": qml.T}
+    dev = qml.device("default.qubit", wires=circuit.n_qubits)
+
+    @qml.qnode(dev, interface="jax")
+    def f(x, w):
+        for op in circuit.ops:
+            if op.angle is not None:
+                a = op.angle
+                v = {"const": 0.0, "input": x, "weight": w}[a.source]
+                val = a.offset + a.coeff * (v if a.source == "const" else v[a.index])
+            if op.kind == "fixed":
+                fixed[op.gate](op.qubits[0])
+            elif op.kind == "rot":
+                (qml.RX, qml.RY, qml.RZ)[op.axis - 1](val, op.qubits[0])
+            elif op.kind == "rzz":
+                qml.IsingZZ(val, wires=list(op.qubits))
+            else:
+                (qml.CZ if op.kind == "cz" else qml.CNOT)(wires=list(op.qubits))
+        return [qml.expval(qml.PauliZ(i)) for i in range(circuit.n_qubits)]
+
+    return jax.jit(jax.vmap(lambda x, w: jnp.stack(f(x, w)), in_axes=(0, None)))
+
+
+def _rate(fn, batch, repeats):
+    t = time_call(lambda: jax.block_until_ready(fn()), repeats=repeats)
+    return batch / t.median
+
+
+def main(argv=None) -> dict:
+    p = base_parser("circuit_import_speed", __doc__.splitlines()[0])
+    args = p.parse_args(argv)
+    batch = 100 if args.quick else 10_000
+    repeats = 2 if args.quick else (args.repeats or 5)
+    qml = optional_import("pennylane", hint="pip install 'qjax[bench]'")
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(rng.uniform(-1, 1, (batch, 2)), jnp.float32)
+    w = jnp.asarray(rng.uniform(-1, 1, 3), jnp.float32)
+    rows = []
+    print(f"batch {batch}: circuits/s (medians; ratios from the same process)")
+    for n in SIZES:
+        qc, xp, wp = random_qiskit_circuit(n, seed=n)
+        c = from_qiskit(qc, xp, wp)
+        ours = jax.jit(c.expval)
+        row = {"qubits": n, "ops": len(c.ops), "qjax": _rate(partial(ours, x, w), batch, repeats)}
+        if qml is not None:
+            pl = pennylane_fn(qml, c)
+            np.testing.assert_allclose(pl(x[:8], w), ours(x[:8], w), atol=1e-5)
+            row["pennylane"] = _rate(partial(pl, x, w), batch, repeats)
+            row["ratio"] = row["qjax"] / row["pennylane"]
+        rows.append(row)
+        print(f"  {n} qubit(s), {len(c.ops):3d} ops: qjax {fmt_rate(row['qjax'])}, pennylane "
+              f"{fmt_rate(row.get('pennylane', math.nan))}, ratio {row.get('ratio', math.nan):.1f}x")
+    paper = _paper_row(batch, repeats)
+    print(f"  paper preset: from_qiskit {fmt_rate(paper['from_qiskit'])}, closed form "
+          f"{fmt_rate(paper['closed_form'])}, ratio {paper['ratio']:.2f}x")
+    result = {"batch": batch, "random_circuits": rows, "paper": paper}
+    write_json(args.out, result)
+    return result
+
+
+def _paper_row(batch, repeats):
+    from qjax.quantum.qiskit_export import qiskit_template
+
+    qc, p = qiskit_template(measure=False)
+    c = from_qiskit(qc, inputs=p[:3], weights=p[3:])
+    beta = jnp.asarray(np.random.default_rng(1).uniform(-1.5, 1.5, (batch, 3)), jnp.float32)
+    theta = jnp.float32(0.3)
+    imported = jax.jit(lambda b, t: c.expval(b, t[None])[..., 0])
+    closed = jax.jit(expval)
+    np.testing.assert_allclose(imported(beta, theta), closed(beta, theta), atol=2e-6)
+    row = {"from_qiskit": _rate(lambda: imported(beta, theta), batch, repeats),
+           "closed_form": _rate(lambda: closed(beta, theta), batch, repeats)}
+    row["ratio"] = row["from_qiskit"] / row["closed_form"]
+    return row
+
+
+if __name__ == "__main__":
+    main()
