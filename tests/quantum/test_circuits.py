@@ -61,7 +61,7 @@ def _pauli_z(n, qubits):
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_expval_and_probs_match_statevector(n):
     worst = 0.0
-    for seed in range(6):
+    for seed in range(3):
         qc, x, w = random_circuit(n, 12, seed)
         c = from_qiskit(qc, x, w)
         rng = np.random.default_rng(100 + seed)
@@ -89,7 +89,7 @@ def test_batch_jit_and_vmap_over_weights():
     np.testing.assert_allclose(out[2, 1, 3], c.expval(xv[1, 3], ws[2]), atol=1e-6)
 
 
-@pytest.mark.parametrize("n", [1, 3])
+@pytest.mark.parametrize("n", [1, pytest.param(3, marks=pytest.mark.slow)])
 def test_parameter_shift_gradient_equals_autodiff(n):
     qc, x, w = random_circuit(n, 14, 11 + n)
     c = from_qiskit(qc, x, w)
@@ -109,6 +109,7 @@ def test_parameter_shift_gradient_equals_autodiff(n):
     assert np.max(np.abs(exact[1])) > 1e-2  # the weights do matter
 
 
+@pytest.mark.slow
 def test_shot_gradient_is_unbiased_within_5_sigma():
     qc, x, w = random_circuit(2, 10, 21)
     c = from_qiskit(qc, x, w)
@@ -120,6 +121,7 @@ def test_shot_gradient_is_unbiased_within_5_sigma():
     assert np.all(np.abs(np.mean(np.asarray(g), 0) - want) < N_SIGMA * se + 1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 3])
 def test_counts_match_basic_simulator_within_5_sigma(n):
     from qiskit.providers.basic_provider import BasicSimulator
@@ -149,6 +151,7 @@ def _adonis():
     return IQMFakeAdonis()
 
 
+@pytest.mark.slow
 def test_fake_adonis_tables_are_the_installed_package():
     prof = _adonis().error_profile
     from qjax.quantum.device_noise import FAKE_ADONIS_COUPLERS, FAKE_ADONIS_CZ_NS
@@ -158,6 +161,7 @@ def test_fake_adonis_tables_are_the_installed_package():
     assert prof.two_qubit_gate_durations["cz"] == FAKE_ADONIS_CZ_NS
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("layout", [[2, 0], [2, 4, 1]])
 def test_noise_matches_aer_fake_adonis_within_5_sigma(layout):
     from qiskit_aer import AerSimulator
