@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -110,7 +111,28 @@ def _verdict(r: dict | None) -> str:
     return "not distinguishable (the 95 % CI contains 1)"
 
 
-def render(default: dict | None, tuning: dict, tuned: dict, ppo: list) -> str:
+def _sweep_section(sweep: dict | None) -> list[str]:
+    if sweep is None:
+        return []
+    n = len(sweep["points"]) * len(sweep["seeds"])
+    grid = " ".join(f"--grid {k}={','.join(f'{v:g}' for v in vals)}"
+                    for k, vals in sweep["grid"].items())
+    out = ["## One sweep, one batch", "",
+           (f"`python -m experiments.sweep --model {sweep['model']} --seeds "
+           f"{len(sweep['seeds'])} --episodes {sweep['episodes']} {grid}` trained its "
+           f"{n} agents as one batch in {sweep['wall_time_s']:.0f} s of wall time (2 shared "
+           "CPU cores under other users' load; compilation included), on seeds "
+           f"{min(sweep['seeds'])}–{max(sweep['seeds'])}:"),
+           "", "| " + " | ".join(sweep["grid"]) + " | solved: episodes to solve | "
+           "mean, unsolved at the cap |", "|" + "---|" * (len(sweep["grid"]) + 2)]
+    for pt in sweep["points"]:
+        out.append("| " + " | ".join(f"{pt[k]:g}" for k in sweep["grid"]) + f" | {_fmt(pt)} | "
+                   f"{pt['mean_capped']:.1f} |")
+    return out + ["", "![sweep](advantage_sweep.png)", ""]
+
+
+def render(default: dict | None, tuning: dict, tuned: dict, ppo: list,
+           sweep: dict | None = None) -> str:
     """The page's markdown. ``default``/``tuned``: ensemble ``results.json`` contents (tuned:
     model -> results); ``tuning``: model -> ``sweep.json``; ``ppo``: list of PPO
     ``results.json`` contents."""
@@ -130,6 +152,7 @@ def render(default: dict | None, tuning: dict, tuned: dict, ppo: list) -> str:
               "number of env-steps and counts its episodes in the order they end."), ""]
     lines += _ratio_section(faithful, tuned_s, ppo_s)
     lines += _ppo_section(ppo_s)
+    lines += _sweep_section(sweep)
     lines += _answer(faithful, tuned_s, ppo_s)
     return "\n".join(lines) + "\n"
 
@@ -306,6 +329,9 @@ def parse_args(argv=None):
                    default=[Path(f"runs/tuned_{m}/results.json") for m in MODELS])
     p.add_argument("--ppo", type=Path, nargs="*",
                    default=sorted(Path("runs").glob("ppo*/results.json")))
+    p.add_argument("--sweep", type=Path,
+                   default=Path("runs/sweep_lr_hybrid_exact/sweep.json"),
+                   help="a sweep.json to show as the one-batch sweep (its sweep.png is copied)")
     p.add_argument("--out", type=Path, default=Path("docs/advantage.md"))
     p.add_argument("--readme", type=Path, default=None,
                    help="also regenerate the advantage table of this README (its markers)")
@@ -321,9 +347,12 @@ def main(argv=None) -> int:
             tuning[sw["model"]] = sw
     tuned = {str(p): r for p in args.tuned if (r := _load(p)) is not None}
     ppo = [r for p in args.ppo if (r := _load(p)) is not None]
-    text = render(_load(args.default), tuning, tuned, ppo)
+    sweep = _load(args.sweep)
+    text = render(_load(args.default), tuning, tuned, ppo, sweep)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
+    if sweep is not None:
+        shutil.copyfile(args.sweep.parent / "sweep.png", args.out.parent / "advantage_sweep.png")
     if tuning:
         plot_tuning(args.out.parent / "advantage_tuning.png", tuning)
     print(f"wrote {args.out}")
