@@ -147,7 +147,12 @@ def render(default: dict | None, tuning: dict, tuned: dict, ppo: list,
     lines += _procedure_section(tuning)
     lines += ["## Episodes to solve, per model", ""]
     lines += model_table(faithful, tuned_s, ppo_s)
-    lines += ["", ("Solved: the first episode whose last 100 episodes all reached the maximum "
+    lines += ["", ("Paper-faithful: `python -m experiments.ensemble --seeds 50` as it stands "
+              "(the paper's Algorithm 1, learning rates as `experiments.ensemble.TUNED`); "
+              "fairly tuned: the same command with each model's learning rate from the "
+              "procedure above (`--actor-lr LR --critic-lr LR`); PPO: `python -m "
+              "experiments.ppo` (the seeds it ran are in the column)."), "",
+              ("Solved: the first episode whose last 100 episodes all reached the maximum "
               "return (500 at 50 Hz). The ensembles cap at 1500 episodes; PPO runs a fixed "
               "number of env-steps and counts its episodes in the order they end."), ""]
     lines += _ratio_section(faithful, tuned_s, ppo_s)
