@@ -66,10 +66,19 @@ def test_render_numbers_come_from_inputs():
 
 
 def test_readme_block_replaced_and_markers_required():
-    block = advantage.readme_section(None, {}, [])
+    block = advantage.readme_section(None, {}, {}, [])
     text = f"intro\n{advantage.README_BEGIN}\nold\n{advantage.README_END}\nrest\n"
     new = advantage.replace_block(text, block)
     assert new.startswith("intro\n") and new.endswith("\nrest\n") and "old" not in new
     assert advantage.replace_block(new, block) == new
     with pytest.raises(ValueError, match="markers"):
         advantage.replace_block("no markers", block)
+
+
+def test_tuned_column_reuses_faithful_run_only_for_the_same_lr():
+    faithful = advantage.ensemble_summaries(_ensemble("classical", [300, -1], 0.002))
+    tuning = {"classical": {"best": {"lr": 0.002}}}
+    out, same = advantage.tuned_summaries(faithful, tuning, {})
+    assert same == ["classical"] and out["classical"] is faithful["classical"]
+    out, same = advantage.tuned_summaries(faithful, {"classical": {"best": {"lr": 0.001}}}, {})
+    assert same == [] and out == {}
