@@ -63,6 +63,14 @@ def ppo_summaries(results: dict | None) -> dict:
     return out
 
 
+def chosen_lr(sw: dict):
+    """The learning rate a finished sweep chose, or an unfinished one's leader once its
+    choice is decided (``experiments.sweep --status``); else None."""
+    if "best" in sw:
+        return sw["best"].get("lr")
+    return sw["leader"].get("lr") if sw.get("decided") else None
+
+
 def tuned_summaries(faithful: dict, tuning: dict, tuned: dict) -> tuple[dict, list]:
     """The tuned column: each tuned ensemble's models, and for a model whose tuning chose
     the paper-faithful run's own learning rate (actor = critic) and that has no tuned run,
@@ -73,7 +81,7 @@ def tuned_summaries(faithful: dict, tuning: dict, tuned: dict) -> tuple[dict, li
     same = []
     for m, sw in tuning.items():
         f = faithful.get(m)
-        if m not in out and f is not None and f["lr"] == f["critic_lr"] == sw["best"].get("lr"):
+        if m not in out and f is not None and f["lr"] == f["critic_lr"] == chosen_lr(sw):
             out[m] = f
             same.append(m)
     return out, same
@@ -214,14 +222,26 @@ def _procedure_section(tuning: dict) -> list[str]:
         return out + ["No tuning sweep was run.", ""]
     out += ["| model | seeds | lr | solved | mean episodes (unsolved at cap) | chosen |",
             "|---|---|---|---|---|---|"]
+    notes = []
     for m, sw in tuning.items():
+        lr = chosen_lr(sw)
         for pt in sw["points"]:
-            chosen = "**chosen**" if pt["lr"] == sw["best"]["lr"] else ""
+            mean = (f"{pt['mean_capped']:.1f}" if "mean_capped" in pt
+                    else f"in [{pt['lo']:.1f}, {pt['hi']:.1f}]")
+            chosen = "**chosen**" if pt["lr"] == lr else ""
             out.append(f"| {m} | {len(sw['seeds'])} ({min(sw['seeds'])}–{max(sw['seeds'])}) "
-                       f"| {pt['lr']:g} | {pt['n_solved']}/{pt['n']} | "
-                       f"{pt['mean_capped']:.1f} | {chosen} |")
-    edges = [m for m, sw in tuning.items() if any(sw["best_on_edge"].values())]
-    out += ["", "Choices on an edge of the grid: " + (", ".join(edges) if edges else "none")
+                       f"| {pt['lr']:g} | {pt['n_solved']}/{pt['n']} | {mean} | {chosen} |")
+        if "best" not in sw:
+            notes.append(f"{m}'s sweep had run {sw['episodes_done']} of "
+                         f"{sw['episodes']} episodes when read (`--status`): each mean lies in the "
+                         "interval shown (unsolved agents counted at the next episode and at "
+                         "the cap); the choice is " + ("decided: its upper bound is below "
+                                                       "every other lower bound."
+                                                       if sw["decided"] else "not decided."))
+    vals = {m: sorted(p["lr"] for p in sw["points"]) for m, sw in tuning.items()}
+    edges = [m for m, sw in tuning.items() if chosen_lr(sw) in (vals[m][0], vals[m][-1])]
+    out += [""] + [n + "\n" for n in notes]
+    out += ["Choices on an edge of the grid: " + (", ".join(edges) if edges else "none")
             + ". Models without a sweep here were not tuned in this run.", "",
             "![tuning sweeps](advantage_tuning.png)", ""]
     return out
@@ -327,10 +347,19 @@ def plot_tuning(path: Path, tuning: dict) -> None:
     for m, sw in tuning.items():
         pts = sorted(sw["points"], key=lambda p: p["lr"])
         lr = [p["lr"] for p in pts]
-        a0.plot(lr, [p["mean_capped"] for p in pts], "o-", color=colors.get(m), label=m)
-        a0.plot([sw["best"]["lr"]], [sw["best_summary"]["mean_capped"]], "*", ms=14,
-                color=colors.get(m))
-        a1.plot(lr, [p["solved_fraction"] for p in pts], "o-", color=colors.get(m), label=m)
+        if "best" in sw:
+            mean = [p["mean_capped"] for p in pts]
+            a0.plot(lr, mean, "o-", color=colors.get(m), label=m)
+            a1.plot(lr, [p["solved_fraction"] for p in pts], "o-", color=colors.get(m))
+        else:  # an unfinished sweep: the interval of each mean, solved so far
+            mean = [p["hi"] for p in pts]
+            a0.errorbar(lr, mean, yerr=[[p["hi"] - p["lo"] for p in pts], [0] * len(pts)],
+                        fmt="o--", color=colors.get(m), capsize=3,
+                        label=f"{m} (after {sw['episodes_done']} episodes: bounds)")
+            a1.plot(lr, [p["n_solved"] / p["n"] for p in pts], "o--", color=colors.get(m))
+        if chosen_lr(sw) is not None:
+            a0.plot([chosen_lr(sw)], [mean[lr.index(chosen_lr(sw))]], "*", ms=14,
+                    color=colors.get(m))
     a0.set_ylabel(f"mean episodes to solve\n(unsolved at {1500})")
     a0.set_title("fair tuning: one lr grid per model at the 1500-episode budget "
                  "(star: chosen)", fontsize=9)
@@ -368,6 +397,8 @@ def main(argv=None) -> int:
     tuning = {}
     for path in args.tuning:
         sw = _load(path)
+        if sw is None:  # an unfinished sweep: its --status record, if any
+            sw = _load(path.parent / "sweep_status.json")
         if sw is not None:
             tuning[sw["model"]] = sw
     tuned = {str(p): r for p in args.tuned if (r := _load(p)) is not None}

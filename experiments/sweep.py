@@ -16,7 +16,8 @@ summary and the selection: lowest mean episodes-to-solve with unsolved agents co
 the episode cap, ties broken by the higher ``last100_mean_return``, and whether the chosen
 value sits on an edge of its grid axis), ``sweep.png`` (episodes-to-solve and solved
 fraction against each key) and the checkpoint directory ``checkpoints/`` (``--resume``
-continues from it).
+continues from it; ``--status`` reports, read-only, where a running or stopped sweep
+stands, with bounds on every point's mean episodes-to-solve, in ``sweep_status.json``).
 """
 
 from __future__ import annotations
@@ -142,6 +143,59 @@ def summarize(points, seeds, solved_episode, last100, cap: int, grid: dict) -> d
                     "tie: max mean return of the last 100 episodes"}
 
 
+def bounds_so_far(points, seeds, solved_episode, episodes_done: int, cap: int) -> dict:
+    """Where an unfinished sweep stands: per point, the final mean episodes-to-solve
+    (unsolved at ``cap``) lies between counting its still-unsolved agents at
+    ``episodes_done + 1`` and at ``cap``. The selection is decided once one point's upper
+    bound is below every other point's lower bound (then it is the chosen point)."""
+    k = len(seeds)
+    rows = []
+    for j, p in enumerate(points):
+        se = np.asarray(solved_episode[j * k:(j + 1) * k])
+        rows.append({**p, "n_solved": int((se >= 0).sum()), "n": k,
+                     "lo": float(np.where(se >= 0, se, min(episodes_done + 1, cap)).mean()),
+                     "hi": float(np.where(se >= 0, se, cap).mean()),
+                     "solved_episode": [int(x) for x in se]})
+    best = min(range(len(rows)), key=lambda j: rows[j]["hi"])
+    decided = all(rows[best]["hi"] < r["lo"] for j, r in enumerate(rows) if j != best)
+    return {"episodes_done": episodes_done, "points": rows,
+            "leader": {key: rows[best][key] for key in points[0]}, "decided": decided}
+
+
+def status(args, points, configs, seeds) -> int:
+    """``--status``: a read-only look at the newest chunk checkpoint of a sweep that is
+    still running or was stopped (the batched ``TrainState`` leaves as
+    ``qjax.agents.checkpoint.save_chunk`` stores them); writes ``sweep_status.json``."""
+    import jax
+    import orbax.checkpoint as ocp
+
+    from qjax.agents import init_batch
+
+    state_dir = (args.out / "checkpoints" / "state").resolve()
+    if not state_dir.is_dir():
+        print(f"error: no chunk checkpoints in {state_dir}", file=sys.stderr)
+        return 2
+    mngr = ocp.CheckpointManager(state_dir,
+                                 options=ocp.CheckpointManagerOptions(read_only=True))
+    step = max(mngr.all_steps())
+    arrays = mngr.restore(step, args=ocp.args.Composite(
+        arrays=ocp.args.StandardRestore()))["arrays"]
+    leaves, treedef = jax.tree.flatten(init_batch(configs, seeds))
+    state = jax.tree.unflatten(treedef, [np.asarray(arrays[f"leaf_{i:04d}"])
+                                         for i in range(len(leaves))])
+    rec = bounds_so_far(points, args.seeds, np.asarray(state.solved_episode),
+                        int(np.max(np.asarray(state.episode))), args.episodes)
+    rec = {"model": args.model, "grid": args.grid, "seeds": args.seeds,
+           "episodes": args.episodes, **rec}
+    (args.out / "sweep_status.json").write_text(json.dumps(rec, indent=1))
+    for r in rec["points"]:
+        print({k: r[k] for k in args.grid}, f"solved {r['n_solved']}/{r['n']}, mean "
+              f"episodes (unsolved at cap) in [{r['lo']:.1f}, {r['hi']:.1f}]")
+    print(f"after {rec['episodes_done']} episodes: leader {rec['leader']}, decided: "
+          f"{rec['decided']}; wrote {args.out / 'sweep_status.json'}")
+    return 0
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -163,6 +217,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--resume", action="store_true", help="continue from --out/checkpoints")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--status", action="store_true",
+                   help="only report where the sweep in --out stands (sweep_status.json)")
     args = p.parse_args(argv)
     keys = [k for k, _ in args.grid]
     if len(set(keys)) != len(keys):
@@ -182,6 +238,8 @@ def main(argv=None) -> int:
     except (ValueError, TypeError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.status:
+        return status(args, points, configs, seeds)
     t0 = time.perf_counter()
     res = train_batch(configs, seeds, out_dir=args.out / "checkpoints", resume=args.resume,
                       progress=not args.no_progress, chunk_episodes=args.chunk,

@@ -101,3 +101,14 @@ def test_resume_and_refuse_other_run(tiny_out, capsys):
     other = [a if a != "lr=0.01,0.2" else "lr=0.01,0.3" for a in TINY]
     assert sweep.main(other + ["--out", str(tiny_out)]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_bounds_so_far_decides_only_when_intervals_separate():
+    points = [{"lr": 0.1}, {"lr": 0.2}]
+    # after 50 of 100 episodes: point 0 all solved (mean 30), point 1 one unsolved
+    rec = sweep.bounds_so_far(points, [0, 1], np.array([20, 40, 45, -1]), 50, 100)
+    assert rec["points"][0]["lo"] == rec["points"][0]["hi"] == 30.0
+    assert rec["points"][1]["lo"] == (45 + 51) / 2 and rec["points"][1]["hi"] == (45 + 100) / 2
+    assert rec["leader"] == {"lr": 0.1} and rec["decided"]
+    rec = sweep.bounds_so_far(points, [0, 1], np.array([20, 40, 10, -1]), 50, 100)
+    assert not rec["decided"]  # point 1 may still end at (10 + 51) / 2 < 30
