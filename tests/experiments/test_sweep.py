@@ -110,5 +110,5 @@ def test_bounds_so_far_decides_only_when_intervals_separate():
     assert rec["points"][0]["lo"] == rec["points"][0]["hi"] == 30.0
     assert rec["points"][1]["lo"] == (45 + 51) / 2 and rec["points"][1]["hi"] == (45 + 100) / 2
     assert rec["leader"] == {"lr": 0.1} and rec["decided"]
-    rec = sweep.bounds_so_far(points, [0, 1], np.array([20, 40, 10, -1]), 50, 100)
-    assert not rec["decided"]  # point 1 may still end at (10 + 51) / 2 < 30
+    rec = sweep.bounds_so_far(points, [0, 1], np.array([20, 40, 5, -1]), 50, 100)
+    assert not rec["decided"]  # point 1 may still end at (5 + 51) / 2 < 30
