@@ -1,7 +1,6 @@
 """Vmapped training: freezing, reproducibility, batch independence, resume, learning,
 parameter-shift gradients of the actor loss, and bad input."""
 
-import json
 
 import jax
 import jax.numpy as jnp
@@ -183,30 +182,12 @@ def test_different_run_in_out_dir_is_refused(tmp_path):
         train(short, [0, 1], out_dir=out, progress=False)
 
 
-def test_bad_input():
-    for kw in ({"episodes": 0}, {"episodes": -5}, {"shots": 0}, {"shots": -1},
-               {"actor_lr": 0.0}, {"gamma": 1.5}, {"huber_delta": -1.0},
-               {"frequency_hz": 0.0}, {"solve_window": 0}):
-        with pytest.raises(ValueError):
-            TrainConfig(model="hybrid_ps", **kw)
-    with pytest.raises(ValueError, match="valid models"):
-        TrainConfig(model="dqn")
-    for seeds in ([], [-1], [0, 0], [1.5]):
+def test_bad_input():  # (config fields: tests/agents/test_config.py)
+    for seeds in ([], [-1], [0, 0], [1.5], [2**32], [2**64]):
         with pytest.raises(ValueError):
             train(TINY, seeds, progress=False)
     with pytest.raises(ValueError, match="chunk_episodes"):
         train(TINY, [0], progress=False, chunk_episodes=0)
-
-
-def test_config_json_round_trip():
-    from qjax.quantum.noise import NoiseProfile
-
-    for c in (TINY, TrainConfig(model="hybrid_ps", shots=256, noise=NoiseProfile.vtt_q5(),
-                                mitigate=True)):
-        d = json.loads(json.dumps(c.to_dict()))
-        assert TrainConfig.from_dict(d) == c
-    with pytest.raises(ValueError, match="unknown"):
-        TrainConfig.from_dict({**TINY.to_dict(), "lr": 1.0})
 
 
 def test_it_learns():

@@ -1,0 +1,87 @@
+"""The simulator for every finite input: sincos/expval in [-1, 1] and within float32
+accuracy of float64 NumPy up to |x| = 3e38, unchanged bit for bit in the normal range;
+the binomial sampler refuses invalid n and p in eager calls."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qjax.quantum import circuit, expval, sincos
+from qjax.quantum.sampling import MAX_N, binomial
+
+
+def _huge(n=4000, seed=0):
+    """float32 values spread over every decade from 1 to 1e30, both signs, and 3e38."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(1, 10, n) * 10.0 ** rng.integers(0, 31, n) * rng.choice([-1, 1], n)
+    return np.concatenate([x, [1e10, -1e10, 1e30, -1e30, 3e38, 1e5, 1.00001e5]]).astype(
+        np.float32)
+
+
+@pytest.mark.parametrize("how", ["eager", "jit", "vmap"])
+def test_sincos_matches_float64_numpy_for_every_magnitude(how):
+    x = _huge()
+    f = {"eager": sincos, "jit": jax.jit(sincos),
+         "vmap": jax.vmap(jax.vmap(sincos))}[how]
+    arg = jnp.asarray(x if how != "vmap" else x[: len(x) // 7 * 7].reshape(7, -1))
+    s, c = (np.asarray(v, np.float64).ravel() for v in f(arg))
+    ref = x[: s.size].astype(np.float64)
+    # float32 rounding of the result (the argument itself is exact: a float32)
+    assert np.max(np.abs(s - np.sin(ref))) < 2e-7
+    assert np.max(np.abs(c - np.cos(ref))) < 2e-7
+
+
+def test_expval_stays_in_range_and_matches_float64_for_huge_angles():
+    x = _huge(1200, seed=1)
+    rng = np.random.default_rng(2)
+    beta = rng.uniform(-1.5, 1.5, (x.size, 3)).astype(np.float32)
+    beta[::3, 0] = x[::3]  # huge encoding angles too
+    z = np.asarray(expval(jnp.asarray(beta), jnp.asarray(x)), np.float64)
+    b, t = beta.astype(np.float64), x.astype(np.float64)
+    want = (np.sin(t) * (np.cos(b[:, 0]) * np.cos(b[:, 1]) * np.sin(b[:, 2])
+                         + np.sin(b[:, 0]) * np.cos(b[:, 2]))
+            - np.cos(t) * np.cos(b[:, 0]) * np.sin(b[:, 1]))
+    assert np.all(np.abs(z) <= 1.0)
+    assert np.max(np.abs(z - want)) < 1e-6
+    # the issue's case: theta = 1e10 gave 3.8e28
+    assert abs(float(expval(jnp.zeros(3), 1e10))) <= 1.0
+
+
+def test_gradient_for_huge_angles_is_the_cosine():
+    x = _huge(500, seed=3)
+    g = np.asarray(jax.vmap(jax.grad(lambda t: sincos(t)[0]))(jnp.asarray(x)), np.float64)
+    assert np.all(np.isfinite(g))
+    assert np.max(np.abs(g - np.cos(x.astype(np.float64)))) < 2e-7
+
+
+def test_normal_range_is_bit_identical_to_the_polynomial():
+    """Values for |x| <= 1e5 are the polynomial path's, bit for bit (training unchanged)."""
+    rng = np.random.default_rng(4)
+    x = jnp.asarray(np.concatenate([rng.uniform(-3.5, 3.5, 50_000),
+                                    rng.uniform(-1e5, 1e5, 50_000)]).astype(np.float32))
+    poly = jax.jit(circuit._sincos_poly)(x)
+    for got, want in zip(sincos(x), poly):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    for got, want in zip(jax.vmap(sincos)(x.reshape(100, -1)), poly):
+        np.testing.assert_array_equal(np.asarray(got).ravel(), np.asarray(want))
+
+
+@pytest.mark.parametrize("n, p, message", [
+    (-1, 0.5, "n must be finite and >= 0"), (float("inf"), 0.5, "n must be finite"),
+    (10, 1.5, r"p must lie in \[0, 1\]"), (10, -0.1, r"p must lie in \[0, 1\]"),
+    (10, float("nan"), r"p must lie in \[0, 1\]"), (MAX_N + 1, 0.5, f"<= {MAX_N}"),
+    (jnp.asarray([4.0, -2.0]), jnp.asarray([0.5, 0.5]), "n must be"),
+])
+def test_binomial_refuses_bad_n_and_p_in_eager_calls(n, p, message):
+    with pytest.raises(ValueError, match=message):
+        binomial(jax.random.key(0), n, jnp.asarray(p, jnp.float32))
+
+
+def test_binomial_under_jit_marks_invalid_lanes_nan():
+    n = jnp.asarray([10.0, -1.0, 10.0, 10.0, 10.0])
+    p = jnp.asarray([0.5, 0.5, 1.5, -0.1, float("nan")])
+    k = np.asarray(jax.jit(binomial)(jax.random.key(0), n, p))
+    assert 0 <= k[0] <= 10 and np.all(np.isnan(k[1:]))
