@@ -24,11 +24,14 @@ directories (a save cut short) are removed before a resume.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import os
 import shutil
+import signal
+import threading
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -116,6 +119,24 @@ def verify_manifest(d) -> str | None:
     return None
 
 
+@contextlib.contextmanager
+def _finish_before_interrupt():
+    """Hold a SIGINT (Ctrl-C) that arrives during a save until the save is complete, then
+    raise ``KeyboardInterrupt``: a save is never cut short by Ctrl-C, and orbax's
+    background threads are not left writing while the interpreter shuts down."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: pending.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if pending:
+        raise KeyboardInterrupt
+
+
 def _remove_partial_saves(d: Path) -> None:
     """Delete orbax's ``*.orbax-checkpoint-tmp*`` directories (saves cut short) under ``d``."""
     if not d.is_dir():
@@ -157,18 +178,19 @@ def agent_dir(out_dir, seed: int) -> Path:
 def save_checkpoint(out_dir, *, seed: int, config: TrainConfig, actor_params, critic_params,
                     solved_episode: int) -> Path:
     """Write ``agents/seed_<seed>/`` under ``out_dir`` (overwriting it); returns its path."""
-    d = agent_dir(out_dir, seed)
-    if d.exists():
-        shutil.rmtree(d)
-    d.mkdir(parents=True)
-    params = jax.tree.map(np.asarray, {"actor": actor_params, "critic": critic_params})
-    ckptr = ocp.StandardCheckpointer()
-    ckptr.save(d / "params", params)
-    ckptr.wait_until_finished()
-    (d / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
-    (d / "meta.json").write_text(json.dumps(
-        {"seed": int(seed), "solved_episode": int(solved_episode), "format": FORMAT}))
-    _write_manifest(d)
+    with _finish_before_interrupt():
+        d = agent_dir(out_dir, seed)
+        if d.exists():
+            shutil.rmtree(d)
+        d.mkdir(parents=True)
+        params = jax.tree.map(np.asarray, {"actor": actor_params, "critic": critic_params})
+        ckptr = ocp.StandardCheckpointer()
+        ckptr.save(d / "params", params)
+        ckptr.wait_until_finished()
+        (d / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+        (d / "meta.json").write_text(json.dumps(
+            {"seed": int(seed), "solved_episode": int(solved_episode), "format": FORMAT}))
+        _write_manifest(d)
     return d
 
 
@@ -353,14 +375,15 @@ def save_chunk(out_dir, state, returns: np.ndarray, saved: np.ndarray) -> None:
     arrays = {f"leaf_{i:04d}": np.asarray(x) for i, x in enumerate(leaves)}
     arrays["returns"] = np.asarray(returns)
     arrays["saved"] = np.asarray(saved)
-    mngr = _manager(out_dir)
-    mngr.save(episodes, args=ocp.args.Composite(
-        arrays=ocp.args.StandardSave(arrays),
-        meta=ocp.args.JsonSave({"episodes": episodes, "n_leaves": len(leaves),
-                                "complete": complete, "format": FORMAT})), force=True)
-    mngr.wait_until_finished()
-    mngr.close()
-    _write_manifest(_abs(out_dir) / "state" / str(episodes))
+    with _finish_before_interrupt():
+        mngr = _manager(out_dir)
+        mngr.save(episodes, args=ocp.args.Composite(
+            arrays=ocp.args.StandardSave(arrays),
+            meta=ocp.args.JsonSave({"episodes": episodes, "n_leaves": len(leaves),
+                                    "complete": complete, "format": FORMAT})), force=True)
+        mngr.wait_until_finished()
+        mngr.close()
+        _write_manifest(_abs(out_dir) / "state" / str(episodes))
 
 
 def _intact_step(state_dir: Path) -> int | None:
