@@ -123,65 +123,72 @@ def test_process_share_blocks_cover_the_seeds():
 
 
 # ------------------------------------------------------------- four devices, subprocess
-def test_sharded_stand_in_equals_unsharded_on_four_devices():
-    code = STAND_IN + textwrap.dedent("""
-        import json, numpy as np
-        from qjax import parallel
-        assert jax.device_count() == 4, jax.devices()
-        mesh = parallel.seed_mesh(4)
-        plain = jax.jit(jax.vmap(rollout))
-        out = {}
-        for n in (3, 5, 8):
-            seeds = list(range(100, 100 + n))
-            ref = jax.device_get(plain(keys(seeds)))
-            got = parallel.sharded_vmap(rollout, mesh=mesh)(keys(seeds))
-            assert got["ret"].shape == (n,)
-            got = parallel.gather(got)
-            out[n] = all(np.array_equal(ref[k], got[k]) for k in ref)
-        padded, n = parallel.pad_batch(keys(range(5)), 4)
-        placed = parallel.shard_batch(padded, mesh)
-        out["spec"] = list(placed.sharding.spec)
-        out["n_shards"] = len(placed.addressable_shards)
-        try:
-            parallel.shard_batch(keys(range(5)), mesh)
-            out["refused"] = False
-        except ValueError as e:
-            out["refused"] = "pad it first" in str(e)
-        print(json.dumps(out))
-    """)
-    res = _last_json(_run(code, devices=4))
+# Both four-device checks run in one subprocess (one JAX start-up, one trainer compile).
+FOUR_DEVICES = STAND_IN + textwrap.dedent(f"""
+    import json, numpy as np
+    from qjax import parallel
+    from qjax.agents import TrainConfig, train, train_batch
+    assert jax.device_count() == 4, jax.devices()
+    mesh = parallel.seed_mesh(4)
+
+    # the stand-in sweep
+    plain = jax.jit(jax.vmap(rollout))
+    stand_in = {{}}
+    for n in (3, 5, 8):
+        seeds = list(range(100, 100 + n))
+        ref = jax.device_get(plain(keys(seeds)))
+        got = parallel.sharded_vmap(rollout, mesh=mesh)(keys(seeds))
+        assert got["ret"].shape == (n,)
+        got = parallel.gather(got)
+        stand_in[n] = all(np.array_equal(ref[k], got[k]) for k in ref)
+    padded, n = parallel.pad_batch(keys(range(5)), 4)
+    placed = parallel.shard_batch(padded, mesh)
+    stand_in["spec"] = list(placed.sharding.spec)
+    stand_in["n_shards"] = len(placed.addressable_shards)
+    try:
+        parallel.shard_batch(keys(range(5)), mesh)
+        stand_in["refused"] = False
+    except ValueError as e:
+        stand_in["refused"] = "pad it first" in str(e)
+
+    # the real trainer: 5 seeds (padded to 8 over 4 devices) vs one device
+    cfg = {TINY_TRAIN}
+    seeds = [0, 1, 2, 3, 4]
+    ref = train(cfg, seeds, progress=False, chunk_episodes=2)
+    got = parallel.train_sharded(cfg, seeds, mesh=mesh, progress=False, chunk_episodes=2)
+    padded, _ = parallel.pad_seeds(seeds, 4)
+    raw = train_batch([cfg] * 8, padded, progress=False, chunk_episodes=2,
+                      sharding=parallel.seed_sharding(mesh))
+    diffs = jax.tree.leaves(jax.tree.map(
+        lambda a, b: float(np.max(np.abs(np.asarray(a) - np.asarray(b)))),
+        ref.actor_params, got.actor_params))
+    training = {{
+        "returns_equal": bool(np.array_equal(ref.returns, got.returns, equal_nan=True)),
+        "solved_equal": bool(np.array_equal(ref.solved_episode, got.solved_episode)),
+        "seeds": got.seeds.tolist(), "shape": list(got.returns.shape),
+        "max_param_diff": max(diffs),
+        "state_spec": list(raw.state.episode.sharding.spec),
+        "n_shards": len(raw.state.episode.addressable_shards),
+        "returns": ref.returns.tolist()}}
+    print(json.dumps({{"stand_in": stand_in, "training": training}}))
+""")
+
+
+@pytest.fixture(scope="module")
+def four_devices():
+    return _last_json(_run(FOUR_DEVICES, devices=4, timeout=600))
+
+
+def test_sharded_stand_in_equals_unsharded_on_four_devices(four_devices):
+    res = four_devices["stand_in"]
     assert all(res[str(n)] for n in (3, 5, 8)), res
     assert res["spec"] == ["seeds"] and res["n_shards"] == 4
     assert res["refused"]
 
 
-def test_sharded_training_equals_unsharded_on_four_devices():
+def test_sharded_training_equals_unsharded_on_four_devices(four_devices):
     """The real trainer: 5 seeds (padded to 8 over 4 devices) vs one device, same results."""
-    code = textwrap.dedent(f"""
-        import json, numpy as np, jax
-        from qjax.agents import TrainConfig, train, train_batch
-        from qjax import parallel
-        cfg = {TINY_TRAIN}
-        seeds = [0, 1, 2, 3, 4]
-        ref = train(cfg, seeds, progress=False, chunk_episodes=2)
-        mesh = parallel.seed_mesh(4)
-        got = parallel.train_sharded(cfg, seeds, mesh=mesh, progress=False, chunk_episodes=2)
-        padded, _ = parallel.pad_seeds(seeds, 4)
-        raw = train_batch([cfg] * 8, padded, progress=False, chunk_episodes=2,
-                          sharding=parallel.seed_sharding(mesh))
-        diffs = jax.tree.leaves(jax.tree.map(
-            lambda a, b: float(np.max(np.abs(np.asarray(a) - np.asarray(b)))),
-            ref.actor_params, got.actor_params))
-        print(json.dumps({{
-            "returns_equal": bool(np.array_equal(ref.returns, got.returns, equal_nan=True)),
-            "solved_equal": bool(np.array_equal(ref.solved_episode, got.solved_episode)),
-            "seeds": got.seeds.tolist(), "shape": list(got.returns.shape),
-            "max_param_diff": max(diffs),
-            "state_spec": list(raw.state.episode.sharding.spec),
-            "n_shards": len(raw.state.episode.addressable_shards),
-            "returns": ref.returns.tolist()}}))
-    """)
-    res = _last_json(_run(code, devices=4))
+    res = four_devices["training"]
     assert res["seeds"] == [0, 1, 2, 3, 4] and res["shape"] == [5, 4]
     assert res["returns_equal"] and res["solved_equal"], res
     # The trainer keeps its state sharded over the seed axis (it device_puts onto it).

@@ -58,7 +58,8 @@ def test_different_run_in_out_refused_before_training(tiny_out, capsys):
 @pytest.mark.parametrize("bad", [
     ["--seeds", "0"], ["--seeds", "-3"], ["--seeds", "a"], ["--episodes", "0"],
     ["--episodes", "-1"], ["--shots", "0"], ["--shots", "-8"], ["--models", "dqn"],
-    ["--frequency", "0"],
+    ["--frequency", "0"], ["--frequency", "nan"], ["--shots", "16777217"],
+    ["--seeds", "4294967296,0"], ["--episodes", "2147483648"],
 ])
 def test_bad_input(bad, capsys):
     with pytest.raises(SystemExit) as e:
@@ -76,19 +77,32 @@ def test_defaults_are_the_papers_setup():
     assert c.max_steps == 500 and c.shots == 1024 and c.solve_window == 100
 
 
-def test_shard_flag_gives_the_unsharded_results(tmp_path):
-    """--shard over 2 forced CPU devices (3 seeds: padded to 4, trimmed) writes the same
-    per-seed returns as the default single-device run."""
-    import os
-    import subprocess
-    import sys
+def test_shard_flags_default_is_unsharded_and_bad_counts_are_refused():
+    import argparse
 
-    def run(out, *extra, devices=1):
-        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
-        cmd = [sys.executable, "-m", "experiments.ensemble", "--seeds", "3", "--models",
-               "hybrid_exact", "--episodes", "6", "--chunk", "3", "--out", str(out),
-               "--no-progress", *extra]
-        subprocess.run(cmd, check=True, env=env, capture_output=True, timeout=300)
-        return (out / "returns_hybrid_exact.csv").read_text()
+    import jax
 
-    assert run(tmp_path / "a") == run(tmp_path / "b", "--shard", devices=2)
+    from experiments import _cli
+
+    p = _cli.add_shard_flags(argparse.ArgumentParser())
+    assert _cli.mesh_from_args(p.parse_args([])) is None
+    assert _cli.mesh_from_args(p.parse_args(["--shard"])).devices.size == jax.device_count()
+    with pytest.raises(ValueError, match="JAX sees only"):
+        _cli.mesh_from_args(p.parse_args(["--shard", str(jax.device_count() + 1)]))
+
+
+def test_shard_flag_runs_the_sharded_path_with_the_same_results(tiny_out, tmp_path, capsys):
+    """``--shard`` routes the run through ``qjax.parallel.train_sharded`` (its multi-device
+    equality is tests/test_parallel.py's); on the devices this process has it writes the
+    unsharded run's per-seed results, and more devices than exist are refused in one line."""
+    import jax
+
+    out = tmp_path / "sharded"
+    assert ensemble.main(TINY + ["--models", "hybrid_exact", "--out", str(out), "--shard"]) == 0
+    name = "returns_hybrid_exact.csv"
+    assert (out / name).read_text() == (tiny_out / name).read_text()
+    capsys.readouterr()
+    assert ensemble.main(TINY + ["--out", str(tmp_path / "x"), "--shard",
+                                 str(jax.device_count() + 1)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "JAX sees only" in err[0], err
