@@ -1,5 +1,9 @@
 """Episodic actor-critic (Algorithm 1 of the paper): config, losses, vmapped training,
-checkpoints and inference rollouts."""
+checkpoints and inference rollouts.
+
+The trainer in stages: :mod:`qjax.agents.acting` (rollout and returns, the key tree),
+:mod:`qjax.agents.update` (block sums, the packed update), :mod:`qjax.agents.losses`
+(the equations) and :mod:`qjax.agents.train` (the jitted core and the host loop)."""
 
 from qjax.agents.checkpoint import (
     AgentCheckpoint,
@@ -17,16 +21,23 @@ from qjax.agents.losses import (
     huber,
     masked_mean,
     normalize_over_valid,
+    policy_entropy,
+    weighted_actor_loss,
+    weighted_critic_loss,
+    weighted_entropy,
 )
 from qjax.agents.train import (
+    CollapseDiagnostics,
     EnsembleResult,
     EpisodeMetrics,
     HParams,
+    Trainer,
     TrainState,
     Transition,
     hparams_of,
     init_batch,
     make_agent_fns,
+    make_train,
     packed_block_grads,
     packs_update,
     seed_key,
@@ -38,11 +49,13 @@ from qjax.agents.train import (
 __all__ = [
     "AgentCheckpoint",
     "CheckpointError",
+    "CollapseDiagnostics",
     "EnsembleResult",
     "EpisodeMetrics",
     "HParams",
     "TrainConfig",
     "TrainState",
+    "Trainer",
     "Transition",
     "actor_logits",
     "actor_loss",
@@ -56,13 +69,18 @@ __all__ = [
     "load_agent",
     "make_agent_fns",
     "make_policy",
+    "make_train",
     "masked_mean",
     "normalize_over_valid",
     "packed_block_grads",
     "packs_update",
+    "policy_entropy",
     "save_checkpoint",
     "seed_key",
     "train",
     "train_batch",
     "validate_seeds",
+    "weighted_actor_loss",
+    "weighted_critic_loss",
+    "weighted_entropy",
 ]

@@ -70,6 +70,13 @@ class TrainConfig:
         noise: optional device-noise profile (``qjax.quantum.noise.NoiseProfile``) for the
             hybrid PQC during training; ``None`` = ideal circuit.
         mitigate: invert the readout confusion of ``noise`` (needs ``noise``).
+        block_steps: time steps per update block (the rollout draws a block's random
+            numbers in one call; the update sums its losses block by block). A static
+            field: it changes the random streams, so results depend on it.
+        max_grad_norm: clip each network's gradient to this global L2 norm before Adam
+            (``optax.clip_by_global_norm``); ``None`` (default) = no clipping.
+        entropy_coef: weight β of the entropy bonus, ``L_actor - β mean_k H(π(.|s_k))``;
+            0 (default) = none.
     """
 
     model: str
@@ -87,12 +94,15 @@ class TrainConfig:
     solve_window: int = 100
     noise: Any = None
     mitigate: bool = False
+    block_steps: int = 50
+    max_grad_norm: float | None = None
+    entropy_coef: float = 0.0
 
     def __post_init__(self):
         if self.model not in MODEL_NAMES:
             raise ValueError(f"unknown model {self.model!r}; valid models: "
                              f"{', '.join(MODEL_NAMES)}")
-        for name in ("episodes", "shots", "solve_window"):
+        for name in ("episodes", "shots", "solve_window", "block_steps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
@@ -110,6 +120,18 @@ class TrainConfig:
         for name in ("adam_b1", "adam_b2"):
             if getattr(self, name) >= 1.0:
                 raise ValueError(f"{name} must be < 1, got {getattr(self, name)!r}")
+        if self.max_grad_norm is not None:
+            v = self.max_grad_norm
+            if isinstance(v, bool) or not isinstance(v, (int, float)) \
+                    or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"max_grad_norm must be None or a finite number > 0, "
+                                 f"got {v!r}")
+            object.__setattr__(self, "max_grad_norm", float(v))
+        v = self.entropy_coef
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or v < 0:
+            raise ValueError(f"entropy_coef must be a finite number >= 0, got {v!r}")
+        object.__setattr__(self, "entropy_coef", float(v))
         if not isinstance(self.normalize_returns, bool):
             raise TypeError(f"normalize_returns must be a bool, got {self.normalize_returns!r}")
         if self.mitigate and self.noise is None:

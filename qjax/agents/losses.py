@@ -4,6 +4,11 @@ All functions act on one padded episode of length ``T = max_steps`` (time on axi
 callers ``vmap`` over agents. Step ``k`` is *valid* if the episode was still running when
 action ``a_k`` was taken; padded steps after the end carry ``valid = False`` and are
 ignored by every sum.
+
+The trainer sums each loss over fixed-length time blocks of an episode, so it uses the
+*weighted* forms (:func:`weighted_actor_loss`, :func:`weighted_critic_loss`,
+:func:`weighted_entropy`): with weights ``w_k = valid_k / T_valid`` their sums over an
+episode's blocks are :func:`actor_loss`, :func:`critic_loss` and the mean entropy.
 """
 
 from __future__ import annotations
@@ -19,6 +24,10 @@ __all__ = [
     "huber",
     "masked_mean",
     "normalize_over_valid",
+    "policy_entropy",
+    "weighted_actor_loss",
+    "weighted_critic_loss",
+    "weighted_entropy",
 ]
 
 
@@ -109,3 +118,59 @@ def huber(err: jax.Array, delta: jax.Array | float) -> jax.Array:
     quad = jnp.minimum(abs_err, delta)
     return 0.5 * quad**2 + delta * (abs_err - quad)
 
+
+
+def weighted_actor_loss(log_prob: jax.Array, advantage: jax.Array,
+                        weight: jax.Array) -> jax.Array:
+    """``-Σ_k w_k A_k log π(a_k|s_k)`` over one block; A is a constant (stop_gradient).
+
+    With ``w_k = valid_k / T_valid`` the sum over an episode's blocks is :func:`actor_loss`.
+
+    Args:
+        log_prob: ``(B,)`` log π(a_k|s_k).
+        advantage: ``(B,)`` A_k = R_k - v_k.
+        weight: ``(B,)`` w_k (0 on padded steps).
+    """
+    return -jnp.sum(weight * lax.stop_gradient(advantage) * log_prob)
+
+
+def weighted_critic_loss(values: jax.Array, returns: jax.Array, weight: jax.Array,
+                         delta: jax.Array | float) -> jax.Array:
+    """``Σ_k w_k H_δ(R_k - v_k)`` over one block; the target R is a constant.
+
+    With ``w_k = valid_k / T_valid`` the sum over an episode's blocks is :func:`critic_loss`.
+
+    Args:
+        values: ``(B,)`` v_k.
+        returns: ``(B,)`` R_k.
+        weight: ``(B,)`` w_k.
+        delta: Huber δ, scalar.
+    """
+    return jnp.sum(weight * huber(lax.stop_gradient(returns) - values, delta))
+
+
+def policy_entropy(logits: jax.Array) -> jax.Array:
+    """``H(π) = -Σ_a π_a log π_a`` (nats) of ``π = softmax(logits)`` over the last axis.
+
+    Args:
+        logits: ``(..., A)``.
+    Returns:
+        ``(...)`` entropies in ``[0, log A]``.
+    """
+    log_p = jax.nn.log_softmax(logits)
+    return -jnp.sum(jnp.exp(log_p) * log_p, axis=-1)
+
+
+def weighted_entropy(logits: jax.Array, weight: jax.Array) -> jax.Array:
+    """``Σ_k w_k H(π(.|s_k))`` over one block (with ``w_k = valid_k / T_valid``: the
+    episode's mean policy entropy once summed over its blocks).
+
+    The entropy bonus of an actor-critic (Williams & Peng 1991; Mnih et al. 2016, A3C)
+    subtracts ``β`` times this from the actor loss, which pushes against a collapse to a
+    deterministic policy.
+
+    Args:
+        logits: ``(B, A)``.
+        weight: ``(B,)`` w_k.
+    """
+    return jnp.sum(weight * policy_entropy(logits))

@@ -1,36 +1,22 @@
-"""Algorithm 1 of the paper (episodic actor-critic), as one pure function per agent.
+"""Algorithm 1 of the paper (episodic actor-critic): the training loop.
 
 One training run of one agent is a pure function of its key: ``init_state(key, hparams)``
-then ``episode_step`` repeated (a ``lax.scan`` over episodes, each a loop over control
-steps, with a ``done`` mask, until every agent of the batch is done). Seeds run as a ``jax.vmap`` of that
-function; :func:`train` is the host loop that only runs jitted chunks of episodes, shows
-progress, writes checkpoints and stops early once every agent is solved.
+then ``episode_step`` repeated, a ``lax.scan`` over episodes (:func:`make_agent_fns`).
+Seeds run as a ``jax.vmap`` of it; :func:`make_train` builds the jitted batched core, and
+:func:`train` / :func:`train_batch` are the thin host loop around it that runs jitted
+chunks of episodes, shows progress, writes checkpoints, compacts the batch and stops early
+once every agent is solved.
 
-Per episode (paper, Algorithm 1):
+Per episode (paper, Algorithm 1), one stage per module:
 
-1. COLLECT: reset, then act with ``a_t ~ softmax(actor(s_t))`` until termination or
-   ``max_steps``; store ``(s_t, a_t, r_t, d_t, valid_t)`` and, with finite shots, the
-   measured PQC estimate ``z_t`` the action was drawn from. Only the actor runs here.
-2. RETURNS: ``R_k = r_k + γ R_{k+1} (1 - d_k)`` backwards from ``R_T = V(s_T)`` (which
-   counts on truncation and vanishes on termination); optionally standardised.
-3. UPDATE: one batched forward of the critic over the stored states gives ``v_t`` (its
-   loss ``L_critic = mean(H_δ(R - v))`` and the baseline); ``A = R - v`` (constant),
-   ``L_actor = -mean(A log π)`` over valid steps; one Adam step each, separate optimizers.
-
-Randomness: ``jax.random.key(seed)`` splits into (actor init, critic init, episodes); episode
-``e`` uses ``fold_in(episodes_key, e)`` split into (reset, action sampling, actor PQC shots,
-critic PQC shots, actor parameter-shift shots). Time runs in blocks of 50 steps: block ``b``
-folds ``b`` into each stream, and the rollout draws a block's action noise and PQC-sampler
-uniforms in one call at its start. With finite shots the update takes log π from the
-rollout's stored estimates ``z_t`` (those of the actions actually taken, bit for bit: the
-forward circuit runs once, as on hardware), and the gradient's parameter-shift circuits draw
-their own fresh shots (:func:`qjax.quantum.observed_shot_expval`; the critic's through
-``shot_expval``).
-
-Update: for the hybrid models (:func:`packs_update`) the batch computes each agent's own
-blocks only, none for a solved agent, packed across agents (:func:`packed_block_grads`); the
-classical models run every block up to the batch's longest episode per agent. Both give
-every agent the same sums (blocks past an agent's end have zero weight).
+1. COLLECT and RETURNS (:mod:`qjax.agents.acting`, which also defines the key tree): act
+   with ``a_t ~ softmax(actor(s_t))`` until termination or ``max_steps``, then the
+   bootstrapped returns from ``R_T = V(s_T)``.
+2. UPDATE (:mod:`qjax.agents.update`, losses in :mod:`qjax.agents.losses`): the critic's
+   Huber loss (its values are the advantage's baseline), the actor's policy-gradient loss,
+   one Adam step each, separate optimizers. The hybrid models (:func:`packs_update`) pack
+   each agent's own blocks across the batch; the classical models run every block up to the
+   batch's longest episode per agent. Both give every agent the same sums.
 
 Solved: at the first episode ``e`` (1-based) whose last ``solve_window`` episodes all reached
 the maximum return ``10 f``. From that episode on (its own update included) the agent's
@@ -42,108 +28,62 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
+import os
+import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from flax import struct
 from jax import lax
 
+from qjax.agents.acting import Transition, make_collect
 from qjax.agents.config import TrainConfig
-from qjax.agents.losses import discounted_returns, huber, normalize_over_valid
-from qjax.env import reset, step
-from qjax.quantum.sampling import binomial_uniforms
+from qjax.agents.state import (
+    BlockLayout,
+    EpisodeMetrics,
+    HParams,
+    TrainState,
+    hparams_of,
+    seed_key,
+)
+from qjax.agents.update import (
+    UpdateOptions,
+    make_update,
+    packed_block_grads,
+    update_options,
+)
 
 __all__ = [
+    "AgentFns",
+    "CollapseDiagnostics",
     "EnsembleResult",
     "EpisodeMetrics",
     "HParams",
     "TrainState",
+    "Trainer",
     "Transition",
+    "agent_fns",
+    "default_cache_dir",
+    "enable_compilation_cache",
     "hparams_of",
     "init_batch",
     "make_agent_fns",
+    "make_train",
     "packed_block_grads",
     "packs_update",
     "seed_key",
+    "static_config",
     "train",
     "train_batch",
     "validate_seeds",
 ]
 
-
-class HParams(NamedTuple):
-    """Per-agent hyperparameters as array leaves (a grid of them trains in one batch)."""
-
-    actor_lr: jax.Array
-    critic_lr: jax.Array
-    gamma: jax.Array
-    huber_delta: jax.Array
-    normalize_returns: jax.Array  # float 0/1
-
-
-def hparams_of(config: TrainConfig) -> HParams:
-    """The array-leaf hyperparameters of ``config`` (float32 scalars)."""
-    f = functools.partial(jnp.asarray, dtype=jnp.float32)
-    return HParams(actor_lr=f(config.actor_lr), critic_lr=f(config.critic_lr),
-                   gamma=f(config.gamma), huber_delta=f(config.huber_delta),
-                   normalize_returns=f(float(config.normalize_returns)))
-
-
-@struct.dataclass
-class TrainState:
-    """State of one agent (unbatched); the batched state has the seed axis leading on every
-    leaf.
-
-    Attributes:
-        actor_params, critic_params: flax variable dicts.
-        actor_opt, critic_opt: ``optax.scale_by_adam`` states.
-        key_data: ``(2,)`` uint32, raw data of the agent's episode key (checkpointable).
-        episode: int32, episodes played so far.
-        streak: int32, consecutive episodes at the maximum return.
-        solved_episode: int32, 1-based solve episode, -1 while unsolved.
-        hparams: :class:`HParams`.
-    """
-
-    actor_params: Any
-    critic_params: Any
-    actor_opt: Any
-    critic_opt: Any
-    key_data: jax.Array
-    episode: jax.Array
-    streak: jax.Array
-    solved_episode: jax.Array
-    hparams: HParams
-
-
-class Transition(NamedTuple):
-    """One padded episode, time on axis 0 (length ``max_steps``)."""
-
-    obs: jax.Array         # (T, 4) s_t, the state the action was taken in
-    action: jax.Array      # (T,) int32
-    reward: jax.Array      # (T,) r_t (0 on padded steps)
-    terminated: jax.Array  # (T,) bool d_t
-    valid: jax.Array       # (T,) bool
-    pqc_out: jax.Array     # (T,) the actor's measured PQC estimate (finite shots; else 0)
-
-
-class EpisodeMetrics(NamedTuple):
-    """Per-episode scalars returned by a chunk (one row per episode)."""
-
-    ret: jax.Array          # undiscounted return
-    length: jax.Array       # steps survived
-    actor_loss: jax.Array   # (the packed update computes none for a solved agent: 0)
-    critic_loss: jax.Array
-    solved: jax.Array       # bool, solved after this episode
-
-
-def seed_key(seed: int) -> jax.Array:
-    """The root key of one agent: ``jax.random.key(seed)`` (threefry)."""
-    return jax.random.key(int(seed))
+_AXIS = "agents"
 
 
 def validate_seeds(seeds: Sequence[int]) -> list[int]:
@@ -161,112 +101,43 @@ def validate_seeds(seeds: Sequence[int]) -> list[int]:
     return out
 
 
-#: Time-block length of the update: blocks past the batch's longest episode are skipped.
-_BLOCK_STEPS = 50
-
-
-def make_agent_fns(config: TrainConfig):
-    """The pure per-agent functions of a config.
-
-    Returns:
-        ``(init_state, episode_step)``: ``init_state(key, hparams) -> TrainState`` and
-        ``episode_step(state) -> (state, EpisodeMetrics)``, both unbatched (``vmap`` them).
-        Only the static fields of ``config`` (model, frequency, episode length, shots,
-        noise, Adam betas, solve window) are used; hyperparameters come from ``hparams``.
-    """
-    fns = _agent_fns(config)
-    return fns.init_state, fns.episode_step
+def packs_update(config: TrainConfig) -> bool:
+    """Whether :func:`train` runs ``config`` with the packed update
+    (:func:`packed_block_grads`): the hybrid models. Its one gradient slot per (agent,
+    block) is nothing for their ~1.1k parameters; for the classical MLPs' ~34k per network
+    it costs more than the skipped blocks save once episodes are long (measured in
+    benchmarks/README.md), so they keep the per-agent update."""
+    return config.model != "classical"
 
 
 class AgentFns(NamedTuple):
-    """What :func:`_agent_fns` builds: the per-agent ``init_state``, ``episode_step`` and
-    ``collect`` (its rollout and returns, before the update), and
-    ``packed_episode_step(states)``, the batched episode whose update is packed."""
+    """The pure per-agent functions of one config (:func:`agent_fns`).
 
-    init_state: Any
-    episode_step: Any
-    collect: Any
-    packed_episode_step: Any
-
-
-class Collected(NamedTuple):
-    """One agent's episode before its update (the output of ``collect``)."""
-
-    critic_xs: tuple      # blocked (obs, keys, returns, weights, huber delta)
-    actor_xs: tuple       # blocked (obs, keys, actions, advantage (None here), weights, z)
-    returns: jax.Array    # (t_pad,)
-    active: jax.Array     # (n_blocks,) bool: blocks before the batch's longest episode ends
-    own_blocks: jax.Array  # int32: blocks holding this agent's steps (0 once solved)
-    ret: jax.Array
-    length: jax.Array
-    streak: jax.Array
-    now_solved: jax.Array
-
-
-def packed_block_grads(loss_fn, params, own_blocks, xs, aux_zeros):
-    """Per-agent ``sum_b grad loss_fn(params_i, xs_i[b])`` over each agent's first
-    ``own_blocks[i]`` blocks only, packed across the batch.
-
-    The batch's ``sum_i own_blocks[i]`` (agent, block) pairs are laid out agent-major and
-    computed ``n`` at a time (``n`` = batch size: the same shapes as one block of the whole
-    batch), each with its own agent's gathered parameters, so an agent with a short episode
-    costs only its own blocks and nobody computes the batch's longest episode. Every pair's
-    loss, gradient and auxiliary output lands in its own ``(agent, block)`` slot; the slots
-    are then summed over blocks in block order, so an agent's sums do not depend on which
-    other agents share the batch. Slots not computed hold zeros (``aux_zeros``).
-
-    Args:
-        loss_fn: ``(params, x) -> (loss, aux)`` for one block of one agent.
-        params: batched parameters (agent axis leading on every leaf).
-        own_blocks: ``(n,)`` int32, blocks to compute per agent (``<=`` the block axis).
-        xs: pytree, leaves ``(n, n_blocks, ...)`` (None leaves allowed).
-        aux_zeros: the shape of one block's ``aux`` (a pytree of zeros, or None).
-    Returns:
-        ``(loss (n,), grads (like params), aux (n, n_blocks, ...))``.
+    Attributes:
+        init_state: ``(key, hparams) -> TrainState``.
+        collect: ``(state, axis_name=None) -> Collected`` (rollout and returns).
+        episode_step: ``(state, axis_name=None) -> (state, EpisodeMetrics)``, every block
+            up to the batch's longest episode.
+        packed_episode_step: ``(states) -> (states, EpisodeMetrics)`` on the batch (agent
+            axis leading), the update packed over each agent's own blocks.
     """
-    params, xs = jax.tree.map(jnp.asarray, (params, xs))
-    own_blocks = jnp.asarray(own_blocks)
-    n = own_blocks.shape[0]
-    n_blocks = jax.tree.leaves(xs)[0].shape[1]
-    ends = jnp.cumsum(own_blocks)
-    starts = ends - own_blocks
-    total = ends[-1]
 
-    def slots(rows, x):
-        return jnp.zeros((n, n_blocks) + x.shape[rows:], x.dtype)
-
-    bufs = (slots(0, jnp.zeros(())), jax.tree.map(functools.partial(slots, 1), params),
-            jax.tree.map(functools.partial(slots, 0), aux_zeros))
-    value_and_grad = jax.vmap(jax.value_and_grad(loss_fn, has_aux=True))
-
-    def round_(r, bufs):
-        pos = r * n + jnp.arange(n)
-        agent = jnp.minimum(jnp.searchsorted(ends, pos, side="right"), n - 1)
-        blk = jnp.clip(pos - starts[agent], 0, n_blocks - 1)
-        (loss, aux), grads = value_and_grad(jax.tree.map(lambda p: p[agent], params),
-                                            jax.tree.map(lambda x: x[agent, blk], xs))
-        dest = jnp.where(pos < total, agent, n)  # past the last pair: dropped
-        return jax.tree.map(lambda b, v: b.at[dest, blk].set(v, mode="drop"), bufs,
-                            (loss, grads, aux))
-
-    loss, grads, aux = lax.fori_loop(0, (total + n - 1) // n, round_, bufs)
-
-    def block_sum(x):  # in block order: ((0 + x_0) + x_1) + ...
-        acc = jnp.zeros_like(x[:, 0])
-        for b in range(n_blocks):
-            acc = acc + x[:, b]
-        return acc
-
-    return block_sum(loss), jax.tree.map(block_sum, grads), aux
+    init_state: Callable
+    collect: Callable
+    episode_step: Callable
+    packed_episode_step: Callable
 
 
-def _agent_fns(config: TrainConfig) -> AgentFns:
+def agent_fns(config: TrainConfig, options: UpdateOptions | None = None) -> AgentFns:
+    """The per-agent stages of ``config`` wired into episodes. Only the static fields of
+    ``config`` are used (model, frequency, episode length, shots, noise, Adam betas, solve
+    window, block length); hyperparameters come from each state's ``hparams``; ``options``
+    (default: those ``config`` needs) says which optional update terms are compiled in."""
     actor, critic = config.make_models()
-    env_params = config.env_params
-    max_steps = env_params.max_steps
-    max_return = env_params.max_return
-    window = config.solve_window
     adam = optax.scale_by_adam(b1=config.adam_b1, b2=config.adam_b2)
+    collect = make_collect(config, actor, critic)
+    per_agent, packed, apply = make_update(
+        config, actor, critic, update_options([config]) if options is None else options)
 
     def init_state(key: jax.Array, hparams: HParams) -> TrainState:
         k_actor, k_critic, k_episodes = jax.random.split(key, 3)
@@ -281,253 +152,87 @@ def _agent_fns(config: TrainConfig) -> AgentFns:
             episode=jnp.zeros((), jnp.int32), streak=jnp.zeros((), jnp.int32),
             solved_episode=jnp.full((), -1, jnp.int32), hparams=hparams)
 
-    # with finite shots the rollout keeps each measured PQC estimate: the update reuses it
-    # as the forward value (the paper's stack runs the forward circuit once, when acting)
-    # and runs only the parameter-shift circuits of the gradient
-    keep_pqc = getattr(getattr(actor, "pqc", None), "shots", None) is not None
-    block = min(_BLOCK_STEPS, max_steps)
-    n_blocks = -(-max_steps // block)
-    t_pad = n_blocks * block
-
-    def any_agent(x: jax.Array, axis_name) -> jax.Array:
-        # an unbatched "any agent of the batch" (a real loop/cond under vmap, not a select)
-        x = jnp.any(x)
-        if axis_name is None:
-            return x
-        return lax.psum(x.astype(jnp.int32), axis_name) > 0
-
-    def block_keys(key: jax.Array) -> jax.Array:
-        return jax.vmap(functools.partial(jax.random.fold_in, key))(jnp.arange(n_blocks))
-
-    def block_noise(k_act, k_pqc, t0):
-        """The random numbers of the ``block`` steps from ``t0`` (a multiple of ``block``),
-        drawn in one vectorised call per stream from the block's keys (per step, a loop of
-        small random-bit kernels costs far more than its arithmetic): Gumbel noise for the
-        actions (``argmax(g_t + logits_t)`` is ``jax.random.categorical(fold_in(k_act, b),
-        logits)`` row ``t``) and, with finite shots, the PQC sampler's uniforms plus one key
-        per step for its rare extra rounds."""
-        b = t0 // block
-        gumbel = jax.random.gumbel(jax.random.fold_in(k_act, b), (block, 2))
-        if not keep_pqc:
-            return gumbel, None, None
-        k_u, k_extra = jax.random.split(jax.random.fold_in(k_pqc, b))
-        extra_keys = jax.vmap(functools.partial(jax.random.fold_in, k_extra))(
-            jnp.arange(block))
-        return gumbel, extra_keys, binomial_uniforms(k_u, (block,))
-
-    def rollout(actor_params, k_reset, k_act, k_pqc, axis_name):
-        obs0, env_state0 = reset(k_reset, env_params)
-        empty = Transition(obs=jnp.zeros((t_pad, 4), obs0.dtype),
-                           action=jnp.zeros((t_pad,), jnp.int32),
-                           reward=jnp.zeros((t_pad,), obs0.dtype),
-                           terminated=jnp.zeros((t_pad,), bool),
-                           valid=jnp.zeros((t_pad,), bool),
-                           pqc_out=jnp.zeros((t_pad,), obs0.dtype))
-
-        def running(carry):
-            t, _, _, done, _ = carry
-            return (t < max_steps) & any_agent(~done, axis_name)
-
-        def env_step(noise, carry):
-            t, obs, env_state, done, traj = carry
-            gumbel, extra_keys, uniforms = noise
-            j = t % block
-            if keep_pqc:
-                z = actor.apply(actor_params, obs, extra_keys[j], uniforms[:, j],
-                                method="measure")
-                logits = actor.apply(actor_params, z, method="head")
-            else:
-                z = jnp.zeros((), obs.dtype)
-                logits = actor.apply(actor_params, obs, None)
-            action = jnp.argmax(gumbel[j] + logits).astype(jnp.int32)
-            next_obs, next_state, reward, terminated, truncated, _ = step(
-                k_act, env_state, action, env_params)  # (CartPole ignores its key)
-            valid = ~done
-            traj = Transition(
-                obs=traj.obs.at[t].set(obs), action=traj.action.at[t].set(action),
-                reward=traj.reward.at[t].set(jnp.where(valid, reward, 0.0)),
-                terminated=traj.terminated.at[t].set(terminated & valid),
-                valid=traj.valid.at[t].set(valid), pqc_out=traj.pqc_out.at[t].set(z))
-            # after the end, the carry holds s_T (the state the bootstrap value is taken in)
-            obs = jnp.where(done, obs, next_obs)
-            env_state = jax.tree.map(lambda o, n: jnp.where(done, o, n), env_state, next_state)
-            done = done | terminated | truncated
-            return t + 1, obs, env_state, done, traj
-
-        def env_block(carry):  # up to `block` steps, with their noise drawn at once
-            t0 = carry[0]
-            noise = block_noise(k_act, k_pqc, t0)
-            return lax.while_loop(lambda c: running(c) & (c[0] < t0 + block),
-                                  functools.partial(env_step, noise), carry)
-
-        # the loop stops once every agent of the batch is done (t_end <= max_steps)
-        t_end, final_obs, _, _, traj = lax.while_loop(
-            running, env_block, (jnp.zeros((), jnp.int32), obs0, env_state0,
-                                 jnp.zeros((), bool), empty))
-        return traj, final_obs, t_end
-
-    def blocked(x):
-        return x.reshape((n_blocks, block) + x.shape[1:])
-
-    def block_grad_sum(loss_fn, params, active, xs, aux_zeros):
-        """``sum_b grad loss_fn(params, xs[b])`` over the active blocks (a real ``lax.cond``:
-        skipped blocks cost nothing), the summed loss, and the per-block auxiliary outputs
-        stacked (``aux_zeros`` on skipped blocks)."""
-        zero = ((jnp.zeros(()), aux_zeros), jax.tree.map(jnp.zeros_like, params))
-
-        def body(acc, inp):
-            a, x = inp
-            (loss, aux), grads = lax.cond(
-                a, lambda x: jax.value_and_grad(loss_fn, has_aux=True)(params, x),
-                lambda _: zero, x)
-            return jax.tree.map(jnp.add, acc, (loss, grads)), aux
-
-        (loss, grads), aux = lax.scan(body, (jnp.zeros(()), zero[1]), (active, xs))
-        return loss, grads, aux
-
-    # UPDATE critic: sum_k w_k H(R_k - v_k) over blocks; the forward pass's v_k are also
-    # the baseline of the advantage (one critic evaluation per step, as in the paper)
-    def critic_block_loss(critic_params, x):
-        obs, key, ret_b, w, delta = x
-        v = critic.apply(critic_params, obs, key)
-        return jnp.sum(w * huber(lax.stop_gradient(ret_b) - v, delta)), v
-
-    # UPDATE actor: log pi of the actions taken, from the rollout's own PQC estimates
-    # (finite shots) or recomputed (exact / classical); the gradient's parameter-shift
-    # circuits draw fresh shots from the block keys
-    def actor_block_loss(actor_params, x):
-        obs, key, actions, adv, w, z = x
-        logits = actor.apply(actor_params, obs, key, z if keep_pqc else None)
-        log_prob = jnp.take_along_axis(jax.nn.log_softmax(logits), actions[:, None],
-                                       axis=-1)[:, 0]
-        return -jnp.sum(w * lax.stop_gradient(adv) * log_prob), None
-
-    def collect(state: TrainState, axis_name=None):
-        """Rollout, returns and the blocked update inputs of one agent (COLLECT, RETURNS)."""
-        hp = state.hparams
-        ep_key = jax.random.fold_in(jax.random.wrap_key_data(state.key_data), state.episode)
-        k_reset, k_act, k_apqc, k_cpqc, k_ashift = jax.random.split(ep_key, 5)
-
-        # COLLECT TRAJECTORY (actor only)
-        traj, final_obs, t_end = rollout(state.actor_params, k_reset, k_act, k_apqc,
-                                         axis_name)
-        length = jnp.sum(traj.valid.astype(jnp.int32))
-        ret = jnp.sum(traj.reward)
-        n_valid = jnp.maximum(length, 1).astype(traj.reward.dtype)
-        weight = traj.valid.astype(traj.reward.dtype) / n_valid
-
-        # RETURNS: R_T = V(s_T), then backwards (they need no other critic value)
-        key_final = jax.random.fold_in(k_cpqc, n_blocks)
-        v_final = critic.apply(state.critic_params, final_obs, key_final)
-        returns = discounted_returns(traj.reward, traj.terminated, traj.valid, v_final,
-                                     hp.gamma, length=t_end)
-        returns = jnp.where(hp.normalize_returns > 0.5,
-                            normalize_over_valid(returns, traj.valid), returns)
-
-        # SOLVED? (this episode's return completes the window): its update is skipped
-        perfect = ret >= max_return - 0.5
-        streak = jnp.where(perfect, state.streak + 1, 0)
-        now_solved = (state.solved_episode >= 0) | (streak >= window)
-
-        critic_xs = (blocked(traj.obs), block_keys(k_cpqc), blocked(returns),
-                     blocked(weight), jnp.broadcast_to(hp.huber_delta, (n_blocks,)))
-        actor_xs = (blocked(traj.obs), block_keys(k_ashift), blocked(traj.action), None,
-                    blocked(weight), blocked(traj.pqc_out))
-        # t_end is the same for the whole batch; the agent's own blocks end at its length
-        return Collected(critic_xs=critic_xs, actor_xs=actor_xs, returns=returns,
-                         active=jnp.arange(n_blocks) * block < t_end,
-                         own_blocks=jnp.where(now_solved, 0, -(-length // block)),
-                         ret=ret, length=length, streak=streak, now_solved=now_solved)
-
-    def with_advantage(actor_xs, advantage):
-        obs, key, actions, _, w, z = actor_xs
-        return obs, key, actions, blocked(advantage), w, z
-
-    def finish(state: TrainState, col: Collected, c_loss, c_grads, a_loss, a_grads):
-        """Adam steps, then freeze from the solving episode on (masked update)."""
-        hp = state.hparams
-
-        def adam_step(params, grads, opt_state, lr):
-            updates, opt_state = adam.update(grads, opt_state, params)
-            params = jax.tree.map(lambda p, u: p - lr * u, params, updates)
-            return params, opt_state
-
-        new_actor, new_actor_opt = adam_step(state.actor_params, a_grads, state.actor_opt,
-                                             hp.actor_lr)
-        new_critic, new_critic_opt = adam_step(state.critic_params, c_grads,
-                                               state.critic_opt, hp.critic_lr)
-        episode = state.episode + 1
-        solved_episode = jnp.where(state.solved_episode >= 0, state.solved_episode,
-                                   jnp.where(col.now_solved, episode, -1))
-
-        def keep(new, old):
-            return jax.tree.map(lambda n, o: jnp.where(col.now_solved, o, n), new, old)
-
-        new_state = state.replace(
-            actor_params=keep(new_actor, state.actor_params),
-            critic_params=keep(new_critic, state.critic_params),
-            actor_opt=keep(new_actor_opt, state.actor_opt),
-            critic_opt=keep(new_critic_opt, state.critic_opt),
-            episode=episode, streak=col.streak, solved_episode=solved_episode)
-        metrics = EpisodeMetrics(ret=col.ret, length=col.length, actor_loss=a_loss,
-                                 critic_loss=c_loss, solved=col.now_solved)
-        return new_state, metrics
-
     def episode_step(state: TrainState, axis_name=None):
-        """One episode of one agent: every block up to the batch's longest episode."""
         col = collect(state, axis_name)
-        c_loss, c_grads, values = block_grad_sum(
-            critic_block_loss, state.critic_params, col.active, col.critic_xs,
-            jnp.zeros((block,), col.returns.dtype))
-        actor_xs = with_advantage(col.actor_xs, col.returns - values.reshape(t_pad))
-        a_loss, a_grads, _ = block_grad_sum(actor_block_loss, state.actor_params,
-                                            col.active, actor_xs, None)
-        return finish(state, col, c_loss, c_grads, a_loss, a_grads)
+        return apply(state, col, per_agent(state, col))
 
     def packed_episode_step(states: TrainState):
-        """One episode of a batch (seed axis leading) whose update computes only each
-        agent's own blocks (none for a solved agent), packed across agents
-        (:func:`packed_block_grads`). Per agent the same sums as :func:`episode_step`
-        (the blocks it skips have all-zero weights), except that a solved agent's discarded
-        update is not computed (its losses read 0)."""
-        col = jax.vmap(functools.partial(collect, axis_name=_AXIS), axis_name=_AXIS)(states)
-        c_loss, c_grads, values = packed_block_grads(
-            critic_block_loss, states.critic_params, col.own_blocks, col.critic_xs,
-            jnp.zeros((block,), col.returns.dtype))
-        actor_xs = jax.vmap(with_advantage)(
-            col.actor_xs, col.returns - values.reshape(values.shape[0], t_pad))
-        a_loss, a_grads, _ = packed_block_grads(actor_block_loss, states.actor_params,
-                                                col.own_blocks, actor_xs, None)
-        return jax.vmap(finish)(states, col, c_loss, c_grads, a_loss, a_grads)
+        cols = jax.vmap(functools.partial(collect, axis_name=_AXIS), axis_name=_AXIS)(states)
+        return jax.vmap(apply)(states, cols, packed(states, cols))
 
-    return AgentFns(init_state, episode_step, collect, packed_episode_step)
+    return AgentFns(init_state, collect, episode_step, packed_episode_step)
 
 
-_AXIS = "agents"
+def make_agent_fns(config: TrainConfig):
+    """The pure per-agent functions of a config.
+
+    Returns:
+        ``(init_state, episode_step)``: ``init_state(key, hparams) -> TrainState`` and
+        ``episode_step(state) -> (state, EpisodeMetrics)``, both unbatched (``vmap`` them).
+        Only the static fields of ``config`` are used; hyperparameters come from
+        ``hparams``.
+    """
+    fns = agent_fns(config)
+    return fns.init_state, fns.episode_step
 
 
-def packs_update(config: TrainConfig) -> bool:
-    """Whether :func:`train` runs ``config`` with the packed update
-    (:func:`packed_block_grads`): the hybrid models. Its one gradient slot per (agent,
-    block) is nothing for their ~1.1k parameters; for the classical MLPs' ~34k per network
-    it costs more than the skipped blocks save once episodes are long (measured in
-    benchmarks/README.md), so they keep :func:`make_agent_fns`'s per-agent update."""
-    return config.model != "classical"
+def static_config(configs: Sequence[TrainConfig]) -> tuple[TrainConfig, UpdateOptions]:
+    """The compile key of a batch: its first config with the array-leaf hyperparameters set
+    to canonical values (so that configs differing only in those share one compiled
+    function), and the optional update terms any of them needs."""
+    c = configs[0].replace(actor_lr=1.0, critic_lr=1.0, gamma=1.0, huber_delta=1.0,
+                           normalize_returns=False, max_grad_norm=None, entropy_coef=0.0,
+                           episodes=configs[0].solve_window)
+    return c, update_options(configs)
+
+
+class Trainer(NamedTuple):
+    """The jitted, batched core of one static config (:func:`make_train`); every function
+    takes and returns the batched state (agent axis leading).
+
+    Attributes:
+        init: ``(keys (n,), hparams (n,)) -> TrainState``.
+        collect: ``states -> Collected`` (the rollout stage alone; for profiling).
+        episode: ``states -> (states, EpisodeMetrics (n,))``, one episode.
+        chunk: ``n_episodes -> (states -> (states, EpisodeMetrics (n, n_episodes)))``.
+        layout: the update's :class:`~qjax.agents.state.BlockLayout`.
+        packed: whether the update is packed (:func:`packs_update`).
+    """
+
+    init: Callable
+    collect: Callable
+    episode: Callable
+    chunk: Callable
+    layout: BlockLayout
+    packed: bool
+
+
+def make_train(config: TrainConfig, options: UpdateOptions | None = None) -> Trainer:
+    """The jitted batched training core of ``config``'s static part (cached: configs that
+    differ only in array-leaf hyperparameters share it). ``Trainer.chunk(n)`` is a pure
+    function ``states -> (states, metrics)`` of ``n`` episodes, a ``lax.scan`` of episodes
+    under ``vmap`` over agents."""
+    static, needed = static_config([config])
+    return _trainer(static, needed if options is None else options)
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled_fns(static_config: TrainConfig):
-    fns = _agent_fns(static_config)
-    batched_init = jax.jit(jax.vmap(fns.init_state))
-    packed = packs_update(static_config)
+def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
+    fns = agent_fns(static, options)
+    packed = packs_update(static)
+    vmapped = functools.partial(jax.vmap, axis_name=_AXIS)
+    if packed:
+        episode = fns.packed_episode_step
+    else:
+        episode = vmapped(functools.partial(fns.episode_step, axis_name=_AXIS))
 
     @functools.lru_cache(maxsize=8)
     def chunk(n_episodes: int):
         if packed:
-            def run(state):
-                state, metrics = lax.scan(lambda s, _: fns.packed_episode_step(s), state,
-                                          None, length=n_episodes)
-                return state, jax.tree.map(lambda m: jnp.swapaxes(m, 0, 1), metrics)
+            def run(states):
+                states, metrics = lax.scan(lambda s, _: episode(s), states, None,
+                                           length=n_episodes)
+                return states, jax.tree.map(lambda m: jnp.swapaxes(m, 0, 1), metrics)
 
             return jax.jit(run)
 
@@ -536,24 +241,30 @@ def _compiled_fns(static_config: TrainConfig):
                             length=n_episodes)
 
         # scan outputs are (episodes, ...) per agent -> (agents, episodes, ...) batched
-        return jax.jit(jax.vmap(run_one, axis_name=_AXIS))
+        return jax.jit(vmapped(run_one))
 
-    return batched_init, chunk
-
-
-def _static_part(config: TrainConfig) -> TrainConfig:
-    """The config with its array-leaf hyperparameters zeroed to canonical values, so that
-    configs differing only in those share one compiled function."""
-    return config.replace(actor_lr=1.0, critic_lr=1.0, gamma=1.0, huber_delta=1.0,
-                          normalize_returns=False, episodes=config.solve_window)
+    return Trainer(init=jax.jit(jax.vmap(fns.init_state)),
+                   collect=jax.jit(vmapped(functools.partial(fns.collect, axis_name=_AXIS))),
+                   episode=jax.jit(episode), chunk=chunk, layout=BlockLayout.of(static),
+                   packed=packed)
 
 
 def init_batch(configs: Sequence[TrainConfig], seeds: Sequence[int]) -> TrainState:
     """The batched initial :class:`TrainState` of agents ``(configs[i], seeds[i])``."""
-    batched_init, _ = _compiled_fns(_static_part(configs[0]))
+    trainer = _trainer(*static_config(configs))
     keys = jnp.stack([seed_key(s) for s in seeds])
     hps = jax.tree.map(lambda *x: jnp.stack(x), *[hparams_of(c) for c in configs])
-    return batched_init(keys, hps)
+    return trainer.init(keys, hps)
+
+
+class CollapseDiagnostics(NamedTuple):
+    """Per agent and episode (``(n, episodes)`` float32, NaN where ``returns`` is NaN):
+    the fields of the same name in :class:`~qjax.agents.state.EpisodeMetrics`."""
+
+    entropy: np.ndarray
+    max_abs_logit: np.ndarray
+    theta: np.ndarray
+    head_norm: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -571,7 +282,11 @@ class EnsembleResult:
             agent's are exactly its parameters at the solve episode.
         episodes_run: episodes the batch played.
         wall_time_s: host wall time of the training loop (compilation included).
+        chunk_time_s: the part of it spent in the jitted chunks, waiting for their results
+            included (their compilation too); the rest is host work.
         state: the final batched :class:`TrainState`.
+        diagnostics: :class:`CollapseDiagnostics` per agent and episode (NaN for episodes
+            played before a resume: chunk checkpoints hold the returns only).
     """
 
     config: TrainConfig
@@ -583,6 +298,8 @@ class EnsembleResult:
     episodes_run: int
     wall_time_s: float
     state: Any = None
+    diagnostics: CollapseDiagnostics | None = None
+    chunk_time_s: float = math.nan
 
     def filled_returns(self) -> np.ndarray:
         """``returns`` with every episode after an agent's solve episode set to the maximum
@@ -636,7 +353,8 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             holds a different run is refused before any training.
         resume: continue from the last chunk checkpoint in ``out_dir`` (same result as an
             uninterrupted run, bit for bit).
-        progress: show a tqdm bar (episodes done, agents solved, elapsed time).
+        progress: show progress (episodes done, agents solved, elapsed time): a tqdm bar on
+            a terminal, else one line per chunk on stderr.
         chunk_episodes: episodes per jitted chunk (checkpoint and early-exit granularity).
         sharding: optional ``jax.sharding.Sharding`` for the seed axis; the batched state is
             ``jax.device_put`` onto it (every leaf has the seed axis leading). Disables
@@ -654,6 +372,126 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
                        compact=compact, desc=desc)
 
 
+_ARRAY_LEAVES = ("actor_lr", "critic_lr", "gamma", "huber_delta", "normalize_returns",
+                 "max_grad_norm", "entropy_coef")
+
+
+def _check_batch(configs: list, seeds: Sequence[int], chunk_episodes) -> list[int]:
+    if not configs or len(configs) != len(seeds):
+        raise ValueError("need one config per seed (and at least one)")
+    for s in seeds:
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
+            raise ValueError(f"seeds must be non-negative integers, got {s!r}")
+    static = static_config(configs[:1])[0]
+    for c in configs[1:]:
+        if static_config([c])[0] != static or c.episodes != configs[0].episodes:
+            raise ValueError("train_batch configs may differ only in "
+                             + ", ".join(_ARRAY_LEAVES))
+    if isinstance(chunk_episodes, bool) or not isinstance(chunk_episodes, int) \
+            or chunk_episodes <= 0:
+        raise ValueError(f"chunk_episodes must be a positive integer, got {chunk_episodes!r}")
+    return [int(s) for s in seeds]
+
+
+class _Progress:
+    """Episodes done and agents solved: a tqdm bar on a terminal, else one line per chunk
+    on stderr (a log gets no ``\\r`` frames)."""
+
+    def __init__(self, enabled: bool, total: int, done: int, n: int, desc: str):
+        self.total, self.n, self.desc, self.t0 = total, n, desc, time.perf_counter()
+        self.bar = None
+        self.enabled = enabled
+        if enabled and sys.stderr.isatty():
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, initial=done, desc=desc, unit="ep",
+                            dynamic_ncols=True)
+
+    def update(self, done: int, m: int, n_solved: int) -> None:
+        if self.bar is not None:
+            self.bar.update(m)
+            self.bar.set_postfix(solved=f"{n_solved}/{self.n}")
+        elif self.enabled:
+            print(f"{self.desc}: {done}/{self.total} ep, solved {n_solved}/{self.n}, "
+                  f"{time.perf_counter() - self.t0:.0f} s", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+class _Record:
+    """Host-side per-agent, per-episode arrays filled chunk by chunk."""
+
+    def __init__(self, n: int, n_episodes: int, returns: np.ndarray | None = None):
+        def empty():
+            return np.full((n, n_episodes), np.nan, np.float32)
+
+        self.returns = empty() if returns is None else returns
+        self.diag = CollapseDiagnostics(*(empty() for _ in CollapseDiagnostics._fields))
+
+    def add(self, rows, done: int, m: int, metrics: EpisodeMetrics, k: int) -> None:
+        self.returns[rows, done:done + m] = np.asarray(metrics.ret)[:k]
+        for name in CollapseDiagnostics._fields:
+            getattr(self.diag, name)[rows, done:done + m] = np.asarray(
+                getattr(metrics, name))[:k]
+
+    def drop_after_solve(self, solved_ep: np.ndarray) -> None:
+        for i in np.flatnonzero(solved_ep >= 0):  # after its solve episode: not trained
+            for a in (self.returns, *self.diag):
+                a[i, solved_ep[i]:] = np.nan
+
+
+def _run_chunk(chunk, state, members: np.ndarray, size: int, n: int):
+    """One jitted chunk on ``members`` (padded to ``size`` with copies of the first):
+    ``(state, metrics, rows)``."""
+    if size == n:
+        state, metrics = chunk(state)
+        return state, metrics, np.arange(n)
+    k = len(members)
+    idx = np.concatenate([members, np.repeat(members[:1], size - k)])
+    sub = jax.tree.map(lambda x: x[idx], state)
+    sub, metrics = chunk(sub)
+    state = jax.tree.map(lambda f, s_: f.at[members].set(s_[:k]), state, sub)
+    return state, metrics, members
+
+
+def _save(out_dir, state, record: _Record, saved, configs, seeds, final: bool):
+    """Agent checkpoints of the newly solved (all unsaved ones at the end), then the chunk
+    checkpoint; returns the updated ``saved`` mask."""
+    from qjax.agents import checkpoint as ckpt
+
+    solved_ep = np.asarray(state.solved_episode)
+    to_save = ((solved_ep >= 0) | final) & ~saved
+    for i in np.flatnonzero(to_save):
+        ckpt.save_checkpoint(out_dir, seed=seeds[i], config=configs[i],
+                             actor_params=_index(state.actor_params, i),
+                             critic_params=_index(state.critic_params, i),
+                             solved_episode=int(solved_ep[i]))
+    saved = saved | to_save
+    ckpt.save_chunk(out_dir, state, record.returns, saved)
+    return saved
+
+
+def _start(configs, seeds, out_dir, resume: bool):
+    """The initial (or restored) batched state, the record and the saved-agents mask."""
+    from qjax.agents import checkpoint as ckpt
+
+    n = len(seeds)
+    if out_dir is not None:
+        ckpt.check_run_dir(out_dir, configs, seeds)
+    state = init_batch(configs, seeds)
+    record, saved = _Record(n, configs[0].episodes), np.zeros(n, bool)
+    if out_dir is not None:
+        restored = ckpt.restore_chunk(out_dir, state) if resume else None
+        if restored is not None:
+            state, returns, saved = restored
+            record = _Record(n, configs[0].episodes, returns)
+        else:  # a fresh run, or --resume with nothing to resume from yet
+            ckpt.start_run_dir(out_dir, configs, seeds)
+    return state, record, saved
+
+
 def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir=None,
                 resume: bool = False, progress: bool = True, chunk_episodes: int = 50,
                 sharding=None, compact: bool = True,
@@ -661,105 +499,87 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
     """Like :func:`train`, but agent ``i`` has its own config ``configs[i]``.
 
     The configs may differ only in the array-leaf hyperparameters (``actor_lr``,
-    ``critic_lr``, ``gamma``, ``huber_delta``, ``normalize_returns``): a hyperparameter grid
-    times seeds trains as one batch. Seeds may repeat across configs here.
+    ``critic_lr``, ``gamma``, ``huber_delta``, ``normalize_returns``, ``max_grad_norm``,
+    ``entropy_coef``): a hyperparameter grid times seeds trains as one batch. Seeds may
+    repeat across configs here. Gradient clipping and the entropy bonus are compiled in
+    when any config uses them (the others then get ``inf`` / 0, no effect).
     """
-    from qjax.agents import checkpoint as ckpt
-
     configs = list(configs)
-    if not configs or len(configs) != len(seeds):
-        raise ValueError("need one config per seed (and at least one)")
-    for s in seeds:
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise ValueError(f"seeds must be non-negative integers, got {s!r}")
-    seeds = [int(s) for s in seeds]
-    static = _static_part(configs[0])
-    for c in configs[1:]:
-        if _static_part(c) != static or c.episodes != configs[0].episodes:
-            raise ValueError("train_batch configs may differ only in actor_lr, critic_lr, "
-                             "gamma, huber_delta and normalize_returns")
-    if isinstance(chunk_episodes, bool) or not isinstance(chunk_episodes, int) \
-            or chunk_episodes <= 0:
-        raise ValueError(f"chunk_episodes must be a positive integer, got {chunk_episodes!r}")
-    config = configs[0]
-    n_episodes = config.episodes
-    n = len(seeds)
-
+    seeds = _check_batch(configs, seeds, chunk_episodes)
+    enable_compilation_cache()
+    n, n_episodes = len(seeds), configs[0].episodes
     t0 = time.perf_counter()
-    if out_dir is not None:
-        ckpt.check_run_dir(out_dir, configs, seeds)
-    state = init_batch(configs, seeds)
-    returns = np.full((n, n_episodes), np.nan, np.float32)
-    saved = np.zeros(n, bool)
-    if out_dir is not None:
-        restored = ckpt.restore_chunk(out_dir, state) if resume else None
-        if restored is not None:
-            state, returns, saved = restored
-        else:  # a fresh run, or --resume with nothing to resume from yet
-            ckpt.start_run_dir(out_dir, configs, seeds)
+    state, record, saved = _start(configs, seeds, out_dir, resume)
     if sharding is not None:
         state = jax.device_put(state, sharding)
         compact = False
-    _, chunk = _compiled_fns(static)
-
+    trainer = _trainer(*static_config(configs))
     done = int(np.max(np.asarray(state.episode)))
     solved = np.asarray(state.solved_episode) >= 0
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=n_episodes, initial=done, desc=desc or config.model, unit="ep",
-                   dynamic_ncols=True)
-        bar.set_postfix(solved=f"{int(solved.sum())}/{n}")
-    members = np.arange(n)  # the distinct agents the chunk runs on (indices into the batch)
-    size = n  # batch size of the chunk: members padded with copies of members[0]
+    bar = _Progress(progress, n_episodes, done, n, desc or configs[0].model)
+    members, size = np.arange(n), n  # the chunk's distinct agents; its padded batch size
+    chunk_s = 0.0
     while done < n_episodes and not solved.all():
         m = min(chunk_episodes, n_episodes - done)
         active = np.flatnonzero(~solved)
         if compact and len(active) <= size // 2:
             # drop solved agents: a smaller batch (recompiles once per halving)
-            size = _bucket(len(active), size)
-            members = active
-        if size == n:
-            state, metrics = chunk(m)(state)
-            rets = np.asarray(metrics.ret)
-            rows = np.arange(n)
-        else:
-            k = len(members)
-            idx = np.concatenate([members, np.repeat(members[:1], size - k)])
-            sub = jax.tree.map(lambda x, i=idx: x[i], state)
-            sub, metrics = chunk(m)(sub)
-            state = jax.tree.map(lambda f, s_, a=members, k=k: f.at[a].set(s_[:k]), state,
-                                 sub)
-            rets = np.asarray(metrics.ret)[:k]
-            rows = members
-        returns[rows, done:done + m] = rets
+            size, members = _bucket(len(active), size), active
+        t_chunk = time.perf_counter()
+        state, metrics, rows = _run_chunk(trainer.chunk(m), state, members, size, n)
+        record.add(rows, done, m, metrics, len(rows))  # (waits for the chunk)
+        chunk_s += time.perf_counter() - t_chunk
         done += m
         solved_ep = np.asarray(state.solved_episode)
         solved = solved_ep >= 0
-        for i in np.flatnonzero(solved):  # after its solve episode an agent is not trained
-            returns[i, solved_ep[i]:] = np.nan
+        record.drop_after_solve(solved_ep)
         if out_dir is not None:
-            final = done >= n_episodes or solved.all()
-            to_save = (solved | final) & ~saved
-            for i in np.flatnonzero(to_save):
-                ckpt.save_checkpoint(out_dir, seed=seeds[i], config=configs[i],
-                                     actor_params=_index(state.actor_params, i),
-                                     critic_params=_index(state.critic_params, i),
-                                     solved_episode=int(solved_ep[i]))
-            saved |= to_save
-            ckpt.save_chunk(out_dir, state, returns, saved)
-        if bar is not None:
-            bar.update(m)
-            bar.set_postfix(solved=f"{int(solved.sum())}/{n}")
-    if bar is not None:
-        bar.close()
+            saved = _save(out_dir, state, record, saved, configs, seeds,
+                          final=done >= n_episodes or solved.all())
+        bar.update(done, m, int(solved.sum()))
+    bar.close()
     jax.block_until_ready(state)
     return EnsembleResult(
-        config=config, seeds=np.asarray(seeds), returns=returns,
+        config=configs[0], seeds=np.asarray(seeds), returns=record.returns,
         solved_episode=np.asarray(state.solved_episode).astype(int),
         actor_params=state.actor_params, critic_params=state.critic_params,
-        episodes_run=done, wall_time_s=time.perf_counter() - t0, state=state)
+        episodes_run=done, wall_time_s=time.perf_counter() - t0, state=state,
+        diagnostics=record.diag, chunk_time_s=chunk_s)
+
+
+def default_cache_dir() -> str:
+    """``$QJAX_CACHE_DIR``, else ``$XDG_CACHE_HOME/qjax/jax``, else ``~/.cache/qjax/jax``."""
+    if os.environ.get("QJAX_CACHE_DIR"):
+        return os.environ["QJAX_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "qjax", "jax")
+
+
+def enable_compilation_cache(path: str | None = None) -> str | None:
+    """Turn on JAX's persistent compilation cache (so a second run of the same programs
+    compiles nothing), unless one is configured already or ``QJAX_CACHE_DIR`` is ``off``.
+    :func:`train_batch` calls it. Compiled programs are the same either way: results do not
+    change.
+
+    Args:
+        path: cache directory (default :func:`default_cache_dir`).
+    Returns:
+        The cache directory in use, or None when off.
+    """
+    current = jax.config.jax_compilation_cache_dir
+    if current:
+        return current
+    if os.environ.get("QJAX_CACHE_DIR", "").lower() == "off":
+        return None
+    from jax.experimental.compilation_cache import compilation_cache
+
+    path = path or default_cache_dir()
+    os.makedirs(path, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", path)
+    compilation_cache.reset_cache()  # JAX decides on first compile whether a cache is used
+    # the trainer's chunks take seconds to compile; skip caching the many tiny programs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return path
 
 
 def _bucket(k: int, current: int) -> int:

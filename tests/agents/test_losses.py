@@ -1,11 +1,19 @@
 """Returns, advantages and losses against hand-computed / direct numpy references."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qjax.agents import actor_loss, critic_loss, discounted_returns, huber, normalize_over_valid
+from qjax.agents import (
+    actor_loss,
+    critic_loss,
+    discounted_returns,
+    huber,
+    normalize_over_valid,
+)
 
 
 def _np_returns(r, d, valid, v_final, gamma):
@@ -134,3 +142,53 @@ def test_returns_over_a_given_length_are_the_full_recursion():
     for i in range(n):
         want = _np_returns(np.asarray(r[i]), d[i], valid[i], float(v_final[i]), 0.95)
         np.testing.assert_allclose(np.asarray(full[i])[valid[i]], want[valid[i]], rtol=1e-5)
+
+
+def test_weighted_block_losses_sum_to_the_episode_means():
+    """Summed over an episode's blocks with w_k = valid_k / T_valid, the block-weighted
+    losses are the masked means (float64 NumPy reference)."""
+    from qjax.agents import weighted_actor_loss, weighted_critic_loss
+
+    rng = np.random.default_rng(3)
+    n_blocks, block, length, delta = 4, 5, 13, 0.7
+    valid = np.arange(n_blocks * block) < length
+    w = valid / length
+    logp = np.log(rng.uniform(0.05, 1.0, n_blocks * block))
+    adv = rng.normal(size=n_blocks * block)
+    v = rng.normal(size=n_blocks * block)
+    ret = v + rng.normal(size=n_blocks * block) * 2
+    f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
+    a = sum(float(weighted_actor_loss(f32(logp[b::n_blocks]), f32(adv[b::n_blocks]),
+                                      f32(w[b::n_blocks]))) for b in range(n_blocks))
+    c = sum(float(weighted_critic_loss(f32(v[b::n_blocks]), f32(ret[b::n_blocks]),
+                                       f32(w[b::n_blocks]), delta)) for b in range(n_blocks))
+    err = np.abs(ret - v)
+    h = np.where(err <= delta, 0.5 * err**2, delta * (err - 0.5 * delta))
+    np.testing.assert_allclose(a, -np.sum(adv * logp * valid) / length, rtol=1e-5)
+    np.testing.assert_allclose(c, np.sum(h * valid) / length, rtol=1e-5)
+    np.testing.assert_allclose(a, float(actor_loss(f32(logp), f32(adv), f32(valid) > 0)),
+                               rtol=1e-5)
+    np.testing.assert_allclose(c, float(critic_loss(f32(v), f32(ret), f32(valid) > 0,
+                                                    delta)), rtol=1e-5)
+
+
+def test_policy_entropy_against_analytic():
+    """H(softmax(l)) = -Σ π log π: log 2 for equal logits, → 0 as one logit dominates, and
+    its gradient dH/dl_i = -π_i (log π_i + H) (float64 NumPy)."""
+    from qjax.agents import policy_entropy, weighted_entropy
+
+    np.testing.assert_allclose(float(policy_entropy(jnp.zeros(2))), np.log(2), rtol=1e-6)
+    assert float(policy_entropy(jnp.array([30.0, -30.0]))) < 1e-20
+    rng = np.random.default_rng(4)
+    logits = rng.normal(size=(6, 2)) * 3
+    p = np.exp(logits - logits.max(1, keepdims=True))
+    p /= p.sum(1, keepdims=True)
+    want = -np.sum(p * np.log(p), axis=1)
+    np.testing.assert_allclose(policy_entropy(jnp.asarray(logits, jnp.float32)), want,
+                               rtol=1e-5)
+    w = rng.uniform(size=6)
+    np.testing.assert_allclose(float(weighted_entropy(jnp.asarray(logits, jnp.float32),
+                                                      jnp.asarray(w, jnp.float32))),
+                               np.sum(w * want), rtol=1e-5)
+    grad = jax.grad(lambda x: jnp.sum(policy_entropy(x)))(jnp.asarray(logits, jnp.float32))
+    np.testing.assert_allclose(grad, -p * (np.log(p) + want[:, None]), rtol=1e-4, atol=1e-6)

@@ -351,17 +351,16 @@ def test_packed_block_grads_against_numpy():
 
 
 @pytest.mark.parametrize("model", ["hybrid_exact", "hybrid_ps"])
-def test_packed_episode_equals_per_agent_episode(model, monkeypatch):
+def test_packed_episode_equals_per_agent_episode(model):
     """The trainer's batched, packed episode (own blocks only) against ``vmap`` of the
     per-agent ``episode_step`` (every block up to the batch's longest episode) from the same
     states, several episodes into training (uneven lengths): the same episodes, and the
     updates equal to float rounding; a solved agent's update is skipped, its state kept."""
-    import importlib
+    from qjax.agents.train import agent_fns
 
-    train_mod = importlib.import_module("qjax.agents.train")
-    monkeypatch.setattr(train_mod, "_BLOCK_STEPS", 8)  # several blocks per short episode
-    cfg = TINY.replace(model=model, shots=64, episode_seconds=2.0)
-    fns = train_mod._agent_fns(cfg)
+    # 8-step blocks: several blocks per short episode
+    cfg = TINY.replace(model=model, shots=64, episode_seconds=2.0, block_steps=8)
+    fns = agent_fns(cfg)
     state = init_batch_for(cfg, list(range(8)))
     packed = jax.jit(fns.packed_episode_step)
     per_agent = jax.jit(jax.vmap(lambda s: fns.episode_step(s, axis_name="a"),
@@ -408,3 +407,115 @@ def init_batch_for(cfg, seeds):
 
 def _row(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
+
+
+def _collected(cfg, seeds, episodes=2):
+    """A batch a few episodes into training, its next episode collected."""
+    from qjax.agents import init_batch, make_train
+
+    trainer = make_train(cfg)
+    state = init_batch([cfg] * len(seeds), seeds)
+    state, _ = trainer.chunk(episodes)(state)
+    return trainer, state, trainer.collect(state)
+
+
+def test_collapse_diagnostics_against_numpy():
+    """Each episode's recorded policy entropy and largest |logit| are those of the actor
+    that acted, on the episode's valid states (float64 NumPy from the logits), θ is the
+    actor's wrapped angle and head_norm the L2 norm of its dense layers."""
+    cfg = TINY.replace(episode_seconds=1.0)
+    actor, _ = cfg.make_models()
+    trainer, state, col = _collected(cfg, [0, 1, 2])
+    _, m = trainer.episode(state)
+    for i in range(3):
+        params = _row(state.actor_params, i)
+        w = np.asarray(col.actor.weight[i]).reshape(-1)
+        obs = np.asarray(col.actor.obs[i]).reshape(-1, 4)[w > 0]
+        logits = np.asarray(jax.vmap(lambda o, p=params: actor.apply(p, o))(obs), np.float64)
+        p = np.exp(logits - logits.max(1, keepdims=True))
+        p /= p.sum(1, keepdims=True)
+        np.testing.assert_allclose(m.entropy[i], np.mean(-np.sum(p * np.log(p), 1)),
+                                   rtol=1e-5)
+        np.testing.assert_allclose(m.max_abs_logit[i], np.abs(logits).max(), rtol=1e-5)
+        theta = float(params["params"]["theta"])
+        np.testing.assert_allclose(m.theta[i], (theta + np.pi) % (2 * np.pi) - np.pi,
+                                   atol=1e-6)
+        head = [np.asarray(x, np.float64) for k, v in params["params"].items()
+                if k != "theta" for x in jax.tree.leaves(v)]
+        np.testing.assert_allclose(m.head_norm[i], np.sqrt(sum((x**2).sum() for x in head)),
+                                   rtol=1e-5)
+    assert 0 < float(m.entropy.min()) and float(m.entropy.max()) <= np.log(2) + 1e-6
+
+
+def test_diagnostics_in_ensemble_result(tiny_run):
+    d = tiny_run.diagnostics
+    for a in d:
+        assert a.shape == tiny_run.returns.shape
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(tiny_run.returns))
+    played = ~np.isnan(tiny_run.returns)
+    assert np.all(d.entropy[played] <= np.log(2) + 1e-6)
+
+
+def test_gradient_clipping_scales_to_the_global_norm():
+    """With ``max_grad_norm`` c, Adam's first moment after one step from zero is
+    ``(1 - b1) g min(1, c / ||g||)`` (optax.clip_by_global_norm; float64 NumPy)."""
+    from qjax.agents.update import UpdateOptions, make_update
+
+    cfg = TINY.replace(model="classical", max_grad_norm=0.05)
+    actor, critic = cfg.make_models()
+    _, state, col = _collected(cfg, [0, 1], episodes=0)
+    per_agent, _, apply = make_update(cfg, actor, critic, UpdateOptions(clip_grads=True))
+    s0, c0 = _row(state, 0), _row(col, 0)
+    g = per_agent(s0, c0)
+    new, _ = apply(s0, c0, g)
+    leaves = [np.asarray(x, np.float64) for x in jax.tree.leaves(g.actor)]
+    norm = np.sqrt(sum((x**2).sum() for x in leaves))
+    assert norm > 0.05  # the clip is active
+    for mu, x in zip(jax.tree.leaves(new.actor_opt[0].mu), leaves):
+        np.testing.assert_allclose(mu, 0.1 * x * 0.05 / norm, rtol=1e-4, atol=1e-9)
+
+
+def test_inactive_options_leave_an_agent_unchanged(tiny_run):
+    """In a batch that compiles clipping and the entropy bonus in (one agent uses each),
+    an agent with neither (``inf`` norm, β = 0) trains exactly as in the default run; the
+    option's agents train differently."""
+    from qjax.agents import train_batch
+
+    cfgs = [TINY, TINY.replace(max_grad_norm=1e-3), TINY.replace(entropy_coef=0.5)]
+    r = train_batch(cfgs, [SEEDS[0]] * 3, progress=False, chunk_episodes=4)
+    np.testing.assert_array_equal(r.returns[0], tiny_run.returns[0])
+    assert r.solved_episode[0] == tiny_run.solved_episode[0]
+    for i in (1, 2):
+        assert not np.array_equal(r.returns[i], r.returns[0], equal_nan=True)
+
+
+def test_entropy_bonus_in_the_actor_loss():
+    """The actor loss with β is the loss without it minus β times the episode's mean policy
+    entropy (float64 NumPy from the logits); its gradient is linear in β."""
+    from qjax.agents.update import UpdateOptions, make_update
+
+    cfg = TINY.replace(episode_seconds=1.0)
+    actor, critic = cfg.make_models()
+    _, state, col = _collected(cfg, [3])
+    per_agent, _, _ = make_update(cfg, actor, critic, UpdateOptions(entropy_bonus=True))
+    s, c = _row(state, 0), _row(col, 0)
+
+    def grads(beta):
+        c_ = c._replace(actor=c.actor._replace(
+            entropy_coef=jnp.full_like(c.actor.entropy_coef, beta)))
+        return per_agent(s, c_)
+
+    g0, g1, g2 = grads(0.0), grads(0.3), grads(0.6)
+    w = np.asarray(c.actor.weight).reshape(-1)
+    obs = np.asarray(c.actor.obs).reshape(-1, 4)[w > 0]
+    logits = np.asarray(jax.vmap(lambda o: actor.apply(s.actor_params, o))(obs), np.float64)
+    p = np.exp(logits - logits.max(1, keepdims=True))
+    p /= p.sum(1, keepdims=True)
+    mean_h = np.mean(-np.sum(p * np.log(p), 1))
+    np.testing.assert_allclose(float(g1.actor_loss), float(g0.actor_loss) - 0.3 * mean_h,
+                               rtol=1e-4, atol=1e-6)
+    for a, b, z in zip(*(jax.tree.leaves(g.actor) for g in (g1, g2, g0))):
+        np.testing.assert_allclose(np.asarray(b) - z, 2 * (np.asarray(a) - z),
+                                   rtol=1e-3, atol=1e-6)
+    assert any(np.abs(np.asarray(a) - z).max() > 1e-6
+               for a, z in zip(jax.tree.leaves(g1.actor), jax.tree.leaves(g0.actor)))

@@ -11,7 +11,8 @@ import sys
 
 import pytest
 
-from benchmarks import circuit_speed, env_speed, paper_style, scaling, training_speed
+from benchmarks import circuit_speed, ensemble_vs_paper_loop, env_speed, scaling
+from benchmarks.baselines import paper_loop
 
 
 def _load(path):
@@ -46,9 +47,9 @@ def test_circuit_speed_quick(tmp_path):
     assert doc["shots"] == 1024
 
 
-def test_paper_style_quick(tmp_path):
+def test_paper_loop_quick(tmp_path):
     out = tmp_path / "paper.json"
-    paper_style.main(["--quick", "--models", "classical", "hybrid_ps", "--out", str(out)])
+    paper_loop.main(["--quick", "--models", "classical", "hybrid_ps", "--out", str(out)])
     doc = _load(out)
     rows = {r["model"]: r for r in doc["rows"]}
     # per step: actor + critic forward, and a +-pi/2 pair each; plus V(s_T) once per episode
@@ -58,10 +59,10 @@ def test_paper_style_quick(tmp_path):
 
 
 @pytest.mark.slow  # compiles the trainer (~15-30 s of XLA on this 2-core machine)
-def test_training_speed_and_scaling_quick(tmp_path):
+def test_ensemble_vs_paper_loop_and_scaling_quick(tmp_path):
     # Same tiny TrainConfig and seed count in both: the trainer compiles once.
     out = tmp_path / "training.json"
-    training_speed.main(["--quick", "--out", str(out)])
+    ensemble_vs_paper_loop.main(["--quick", "--out", str(out)])
     doc = _load(out)
     q = doc["qjax"]["hybrid_exact"]
     assert q["seeds"] == 2 and q["episodes"] == 2 and q["run_s"] > 0
@@ -108,3 +109,22 @@ def test_scaling_saturation_point_ignores_a_single_bump():
     assert scaling.saturation_point(rows[:4]) is None
     assert scaling.saturation_point([{"seeds": 1, "s_per_seed_episode": 1.0},
                                      {"seeds": 10, "s_per_seed_episode": 0.95}]) == 1
+
+
+@pytest.mark.slow  # compiles the classical trainer
+def test_floor_quick(tmp_path):
+    """The floor benchmark's FLOP count is the network shapes' (classical: 3-128-256 MLPs),
+    and its wall-time split adds up."""
+    from benchmarks import floor
+
+    out = tmp_path / "floor.json"
+    doc = floor.main(["--quick", "--models", "classical", "--out", str(out)])
+    _load(out)
+    row = doc["models"]["classical"]
+    fa = 2 * (3 * 128 + 128 * 256 + 256 * 2)
+    fc = 2 * (3 * 128 + 128 * 256 + 256 * 1)
+    assert row["forward_flop_actor"] == fa and row["forward_flop_critic"] == fc
+    assert row["useful_flop"] == pytest.approx(row["useful_agent_steps"] * (4 * fa + 3 * fc))
+    parts = row["compile_s"] + row["rollout_s"] + row["update_s"] + row["host_s"]
+    assert parts >= 0.99 * row["wall_s"]  # the split covers the whole wall time
+    assert doc["rates"]["matmul_gflops"] > 0 and row["wall_over_floor"] > 1

@@ -1,12 +1,12 @@
 """Ensemble training speed: qjax (all seeds in one jitted vmap) vs the paper's training loop.
 
-    python -m benchmarks.training_speed [--quick] [--seeds 50] [--episodes 100]
+    python -m benchmarks.ensemble_vs_paper_loop [--quick] [--seeds 50] [--episodes 100]
 
 For each model (``classical``, ``hybrid_exact``, ``hybrid_ps`` at 1024 shots) qjax trains a
 block of ``--seeds`` agents x ``--episodes`` episodes with :func:`qjax.agents.train`, twice:
 the first call includes tracing and XLA compilation, the second hits the compile cache, so
 ``compile_s = first - second`` and the run time is the second. The paper-style loop
-(:mod:`benchmarks.paper_style`: one agent, Python loop over steps, Qiskit circuits,
+(:mod:`benchmarks.baselines.paper_loop`: one agent, Python loop over steps, Qiskit circuits,
 parameter shift by extra circuit runs) is timed on a short slice of the same model.
 
 Per agent-episode, the paper-style cost is ``(its seconds per env step) x (episode
@@ -26,20 +26,18 @@ qjax with every episode computed at 500 steps (an upper bound on qjax's time), p
 transfer study (5 frequencies x 10 agents x 500 episodes, 4096 shots; paper-style with
 episodes at the block's mean length, lower bound, and at full length, upper bound).
 
-Another engineer's ``benchmarks/train_speed.py`` compares qjax's ensemble with a one-seed
-Python loop of qjax itself; this file is the comparison with the paper's own stack.
+:mod:`benchmarks.ensemble_vs_python_loop` compares qjax's ensemble with a one-seed Python
+loop of qjax itself; this file is the comparison with the paper's own stack.
 """
 
 from __future__ import annotations
 
-import functools
-import importlib
 import time
 
 import numpy as np
 
-from benchmarks import paper_style
 from benchmarks._common import base_parser, fmt_ratio, time_train, write_json
+from benchmarks.baselines import paper_loop
 
 MODELS = ("classical", "hybrid_exact", "hybrid_ps")
 #: Paper's mean episodes-to-solve (Fig. 5 / text); hybrid_ps: "slightly slower" than exact.
@@ -91,28 +89,19 @@ def profile_split(model: str, *, seeds: int = 50, episodes: int = 20,
     import jax
 
     from benchmarks._common import time_compile
-    from qjax.agents import TrainConfig, init_batch, train
-    train_mod = importlib.import_module("qjax.agents.train")
+    from qjax.agents import TrainConfig, init_batch, make_train, train
 
     config = TrainConfig(model=model, episodes=episodes, solve_window=episodes)
     seed_list = list(range(seeds))
-    static = train_mod._static_part(config)  # measurement only: the trainer's own chunk
-    _, chunk = train_mod._compiled_fns(static)
+    trainer = make_train(config)  # the trainer's own jitted core
     state = init_batch([config] * seeds, seed_list)
-    compiled, compile_s = time_compile(chunk(episodes), state)
+    compiled, compile_s = time_compile(trainer.chunk(episodes), state)
     _, metrics = compiled(state)
     lengths = np.asarray(metrics.length)  # (seeds, episodes)
     train(config, seed_list, progress=False, chunk_episodes=episodes)  # warm the jit cache
-    fns = train_mod._agent_fns(static)
-    axis = "agents"
     # the chunk's episodes one at a time: the trainer's own COLLECT (rollout, bootstrap
     # value, returns) alone, and its whole episode step, on the same state
-    collect = jax.jit(jax.vmap(functools.partial(fns.collect, axis_name=axis), axis_name=axis))
-    if train_mod.packs_update(static):
-        episode = jax.jit(fns.packed_episode_step)
-    else:
-        episode = jax.jit(jax.vmap(functools.partial(fns.episode_step, axis_name=axis),
-                                   axis_name=axis))
+    collect, episode = trainer.collect, trainer.episode
     jax.block_until_ready((collect(state), episode(state)))
 
     def split_once():
@@ -205,7 +194,7 @@ def extrapolate(rows: dict, paper: dict, transfer: dict | None) -> dict:
 
 
 def main(argv=None) -> dict:
-    p = base_parser("training_speed", __doc__.splitlines()[0])
+    p = base_parser("ensemble_vs_paper_loop", __doc__.splitlines()[0])
     p.add_argument("--models", nargs="+", choices=MODELS, default=None)
     p.add_argument("--seeds", type=int, default=None)
     p.add_argument("--episodes", type=int, default=None)
@@ -230,7 +219,7 @@ def main(argv=None) -> dict:
                   f"{100 * r['host_fraction']:.1f} % of train() | mean length "
                   f"{r['mean_length']:.1f}, loop runs to the batch max "
                   f"{r['mean_batch_max_length']:.1f}", flush=True)
-        payload = {"benchmark": "training_speed.profile", "quick": args.quick, "rows": prof}
+        payload = {"benchmark": "ensemble_vs_paper_loop.profile", "quick": args.quick, "rows": prof}
         write_json(args.out.with_name(args.out.stem + "_profile.json"), payload)
         return payload
     quick = args.quick
@@ -248,7 +237,7 @@ def main(argv=None) -> dict:
     for model in models:
         q = time_qjax_block(model, seeds=seeds, episodes=episodes,
                             episode_seconds=episode_seconds)
-        ps = paper_style.run(model, episodes=paper_eps, shots=1024, max_steps=paper_max_steps)
+        ps = paper_loop.run(model, episodes=paper_eps, shots=1024, max_steps=paper_max_steps)
         rows[model], paper[model] = q, ps
         if "skipped" in ps:
             print(f"[skip] paper-style {model}: {ps['skipped']}")
@@ -270,7 +259,7 @@ def main(argv=None) -> dict:
     if not quick and not args.no_transfer:
         q = time_qjax_block("hybrid_ps", seeds=10, episodes=10, episode_seconds=10.0,
                             shots=4096)
-        ps = paper_style.run("hybrid_ps", episodes=paper_eps, shots=4096)
+        ps = paper_loop.run("hybrid_ps", episodes=paper_eps, shots=4096)
         transfer = {"qjax": q, "paper": ps}
         print(f"transfer (hybrid_ps, 4096 shots, 10 seeds): qjax {q['s_per_agent_episode']:.2e}"
               f" s/agent-episode, paper-style {ps.get('s_per_step', float('nan')):.2e} s/step")
@@ -298,7 +287,7 @@ def main(argv=None) -> dict:
     print(f"target {target['statement']}: at the block's mean length "
           f"{target['met_at_mean_length']}, at full-length episodes "
           f"{target['met_at_full_length']}")
-    payload = {"benchmark": "training_speed", "quick": quick, "qjax": rows,
+    payload = {"benchmark": "ensemble_vs_paper_loop", "quick": quick, "qjax": rows,
                "paper_style": paper, "transfer": transfer, "extrapolation": extra,
                "target": target}
     write_json(args.out, payload)

@@ -1,6 +1,6 @@
 """The paper's way of training, re-implemented faithfully and timed on a short slice.
 
-    python -m benchmarks.paper_style [--model hybrid_ps] [--episodes 3] [--shots 1024]
+    python -m benchmarks.baselines.paper_loop [--model hybrid_ps] [--episodes 3] [--shots 1024]
 
 One agent, Algorithm 1 of the paper, a Python loop over environment steps: Gymnasium's
 ``CartPole-v1`` (``gymnasium.make``), and at every step the actor's and the critic's
@@ -18,7 +18,7 @@ optimistic for the paper's stack. Nothing is jitted.
 
 The cost of one agent-episode is ``steps x (per-step cost)``; the JSON reports the
 per-step split (environment, forward circuits, backward shifted circuits, numpy) so
-that :mod:`benchmarks.training_speed` can extrapolate to any episode length.
+that :mod:`benchmarks.ensemble_vs_paper_loop` can extrapolate to any episode length.
 """
 
 from __future__ import annotations
@@ -286,7 +286,7 @@ def run(model: str, *, episodes: int, shots: int, seed: int = 0,
 
 
 def main(argv=None) -> dict:
-    p = base_parser("paper_style", __doc__.splitlines()[0])
+    p = base_parser("paper_loop", __doc__.splitlines()[0])
     p.add_argument("--models", nargs="+", choices=MODELS, default=list(MODELS))
     p.add_argument("--episodes", type=int, default=None, help="episodes timed per model")
     p.add_argument("--shots", type=int, default=1024)
@@ -307,7 +307,7 @@ def main(argv=None) -> dict:
               f"{r['s_per_full_episode_500']:>14.2f} {r['circuits_per_step']:>13.1f}  "
               f"{sp['env']:.1e} / {sp['circuits_forward']:.1e} / "
               f"{sp['circuits_backward']:.1e} / {sp['numpy_and_python']:.1e}", flush=True)
-    payload = {"benchmark": "paper_style", "quick": args.quick, "shots": args.shots,
+    payload = {"benchmark": "paper_loop", "quick": args.quick, "shots": args.shots,
                "rows": rows}
     write_json(args.out, payload)
     return payload

@@ -1,8 +1,8 @@
 """Ensemble training speed: every seed in one vmapped, jitted batch vs one agent in a Python
 loop over control steps (the way the paper's PyTorch/Qiskit code ran).
 
-    python -m benchmarks.train_speed            # 50 seeds per model, all three models
-    python -m benchmarks.train_speed --quick    # smoke test (seconds; figures meaningless)
+    python -m benchmarks.ensemble_vs_python_loop            # 50 seeds per model, all three models
+    python -m benchmarks.ensemble_vs_python_loop --quick    # smoke test (seconds; figures meaningless)
 
 For each model it times ``--episodes`` training episodes of a fresh ``--seeds``-agent
 batch (compilation excluded and reported apart) and prints agent env-steps per second,
@@ -10,7 +10,7 @@ seconds per 100 episodes of the whole batch, and the same training (Algorithm 1,
 step per episode) for one seed in a Python loop: jitted actor forward + env step per
 control step, one jitted update per episode. The ratio compares seconds per agent-episode.
 Fresh agents balance ~10-50 steps, so per-episode figures are for early training; steps/s
-is the steadier comparison. Writes ``runs/benchmarks/train_speed.json``.
+is the steadier comparison. Writes ``runs/benchmarks/ensemble_vs_python_loop.json``.
 """
 
 from __future__ import annotations
@@ -24,15 +24,22 @@ import numpy as np
 import optax
 
 from benchmarks._common import base_parser, fmt_rate, fmt_ratio, time_compile, write_json
-from qjax.agents import TrainConfig, actor_loss, critic_loss, discounted_returns
-from qjax.agents.train import _compiled_fns, _static_part, init_batch, seed_key
+from qjax.agents import (
+    TrainConfig,
+    actor_loss,
+    critic_loss,
+    discounted_returns,
+    init_batch,
+    make_train,
+    seed_key,
+)
 from qjax.env import reset, step
 from qjax.models import MODEL_NAMES
 
 
 def bench_batched(config: TrainConfig, seeds: list[int], episodes: int, repeats: int):
     state0 = init_batch([config] * len(seeds), seeds)
-    _, chunk = _compiled_fns(_static_part(config))
+    chunk = make_train(config).chunk
     compiled, compile_s = time_compile(chunk(episodes), state0)
     samples, steps = [], None
     for _ in range(repeats):
@@ -130,7 +137,7 @@ def bench_python_loop(config: TrainConfig, seed: int, episodes: int):
 
 
 def main(argv=None) -> int:
-    p = base_parser("train_speed", __doc__.splitlines()[0])
+    p = base_parser("ensemble_vs_python_loop", __doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=50, help="agents per batch (default 50)")
     p.add_argument("--episodes", type=int, default=20,
                    help="episodes timed per model (default 20)")

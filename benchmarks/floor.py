@@ -1,0 +1,194 @@
+"""The default ensemble study against its floor: how far training is from this machine's
+arithmetic limit.
+
+    python -m benchmarks.floor                    # the full study: 3 models x 50 seeds x 1500
+    python -m benchmarks.floor --quick            # smoke test (seconds; figures meaningless)
+
+Per model it trains the study's configuration (``experiments.ensemble``'s tuned
+hyperparameters) with :func:`qjax.agents.train` and reports:
+
+* useful agent-steps: the sum of every recorded return (episodes an agent trained on);
+* useful FLOP, counted from the network shapes: ``2 x (kernel weights)`` per forward pass,
+  per agent-step the actor forward when acting, then actor and critic forward and
+  backward in the update (backward = 2 x forward);
+* wall time split into compilation (JAX's own compile events), rollout and update (the
+  jitted chunks' time split by the rollout's share, measured on the final batch by timing
+  the trainer's rollout stage alone against its whole episode) and host (the rest);
+* achieved useful GFLOP/s, and the ratio of the wall time to the floor: useful FLOP at the
+  batched-matmul rate measured in this process, on the update's own shape
+  ``(seeds x max_steps x 128) @ (128 x 256)`` in float32.
+
+For the hybrid models the arithmetic is tiny; their floor is their circuit evaluations at
+the batched circuit rate measured here, plus the head FLOP at the matmul rate, plus the
+sequential control steps (each a loop iteration the batch cannot skip: the longest episode
+of each episode's batch) at the measured cost of one ``lax.while_loop`` iteration.
+
+The machine is shared: the wall times swing with the load; the in-process ratios are the
+figures to quote. Writes ``runs/benchmarks/floor.json``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks._common import base_parser, time_call, write_json
+from qjax.agents import TrainConfig, init_batch, make_train, train
+from qjax.models import MODEL_NAMES
+
+#: circuit evaluations per agent-step: acting (actor), the update's forward passes (the
+#: exact actor recomputes its value; with shots the rollout's estimate is reused) and the
+#: parameter-shift pair of each network's theta gradient (the exact model's autodiff
+#: costs the same as a pair)
+CIRCUITS_PER_STEP = {"classical": 0, "hybrid_exact": 1 + 1 + 1 + 2 + 2,
+                     "hybrid_ps": 1 + 0 + 1 + 2 + 2}
+
+
+def forward_flop(params) -> int:
+    """``2 x`` the kernel weights of a flax variable dict (one forward pass, one input)."""
+    leaves = jax.tree_util.tree_leaves_with_path(params)
+    return int(sum(2 * x.size for path, x in leaves if "kernel" in jax.tree_util.keystr(path)))
+
+
+def matmul_rate(seeds: int, steps: int, repeats: int) -> float:
+    """GFLOP/s of a batched float32 ``(seeds, steps, 128) @ (seeds, 128, 256)``."""
+    a = jnp.ones((seeds, steps, 128), jnp.float32)
+    b = jnp.ones((seeds, 128, 256), jnp.float32)
+    f = jax.jit(lambda a, b: jnp.einsum("nti,nio->nto", a, b))
+    t = time_call(lambda: jax.block_until_ready(f(a, b)), repeats=repeats).median
+    return 2 * seeds * steps * 128 * 256 / t / 1e9
+
+
+def circuit_rate(n: int, repeats: int) -> float:
+    """Exact circuits/s of one batched call on ``n`` encodings."""
+    from qjax.quantum import expval
+
+    beta = jnp.linspace(-1.0, 1.0, 3 * n, dtype=jnp.float32).reshape(n, 3)
+    f = jax.jit(lambda b: expval(b, 0.3))
+    t = time_call(lambda: jax.block_until_ready(f(beta)), repeats=repeats).median
+    return n / t
+
+
+def loop_iteration_s(repeats: int, iters: int = 2000) -> float:
+    """Seconds per iteration of a ``lax.while_loop`` with a tiny body (the cost of one
+    sequential control step that no batching removes)."""
+    f = jax.jit(lambda x: jax.lax.while_loop(lambda c: c[0] < iters,
+                                             lambda c: (c[0] + 1, c[1] * 1.0001), (0, x)))
+    t = time_call(lambda: jax.block_until_ready(f(jnp.ones(4))), repeats=repeats).median
+    return t / iters
+
+
+class _CompileClock:
+    """Sums JAX's compile-event durations (tracing, lowering, XLA) while installed."""
+
+    EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
+              "/jax/core/compile/jaxpr_to_mlir_module_duration",
+              "/jax/core/compile/backend_compile_duration")
+
+    def __init__(self):
+        self.total = 0.0
+        jax.monitoring.register_event_duration_secs_listener(self._listen)
+
+    def _listen(self, event, duration, **_):
+        if event in self.EVENTS:
+            self.total += duration
+
+
+def rollout_share(config: TrainConfig, state, repeats: int) -> float:
+    """The rollout stage's share of one episode, timed on ``state`` (the final batch)."""
+    trainer = make_train(config)
+    jax.block_until_ready((trainer.collect(state), trainer.episode(state)))
+    t_col = time_call(lambda: jax.block_until_ready(trainer.collect(state)),
+                      repeats=repeats).median
+    t_ep = time_call(lambda: jax.block_until_ready(trainer.episode(state)),
+                     repeats=repeats).median
+    return min(t_col / t_ep, 1.0)
+
+
+def bench_model(model: str, config: TrainConfig, seeds: list[int], rates: dict,
+                clock: _CompileClock, chunk: int, repeats: int) -> dict:
+    c0 = clock.total
+    r = train(config, seeds, progress=False, chunk_episodes=chunk)
+    compile_s = clock.total - c0
+    steps = float(np.nansum(r.returns))
+    state0 = init_batch([config], seeds[:1])
+    fa = forward_flop(jax.tree.map(lambda x: x[0], state0.actor_params))
+    fc = forward_flop(jax.tree.map(lambda x: x[0], state0.critic_params))
+    flop = steps * (fa + 3 * fa + 3 * fc)
+    share = rollout_share(config, r.state, repeats)
+    run_s = max(r.chunk_time_s - compile_s, 0.0)
+    # the rollout loop runs to each episode's longest agent (solved ones still act)
+    sequential = float(np.nansum(np.nanmax(r.filled_returns()[:, :r.episodes_run], axis=0)))
+    circuits = steps * CIRCUITS_PER_STEP[model]
+    floor = {"matmul_s": flop / (rates["matmul_gflops"] * 1e9)}
+    if model != "classical":
+        floor["circuits_s"] = circuits / rates["circuits_per_s"]
+        floor["sequential_steps_s"] = sequential * rates["loop_iteration_s"]
+    floor_s = sum(floor.values())
+    return {
+        "seeds": len(seeds), "episodes_run": r.episodes_run,
+        "solved": int((r.solved_episode >= 0).sum()),
+        "useful_agent_steps": steps, "forward_flop_actor": fa, "forward_flop_critic": fc,
+        "useful_flop": flop, "circuit_evaluations": circuits,
+        "sequential_steps": sequential,
+        "wall_s": r.wall_time_s, "compile_s": compile_s, "rollout_s": run_s * share,
+        "update_s": run_s * (1 - share), "host_s": r.wall_time_s - r.chunk_time_s,
+        "achieved_gflops": flop / r.wall_time_s / 1e9,
+        "floor": floor, "floor_s": floor_s, "wall_over_floor": r.wall_time_s / floor_s,
+        "run_over_floor": (run_s + r.wall_time_s - r.chunk_time_s) / floor_s,
+    }
+
+
+def study_config(model: str, episodes: int) -> TrainConfig:
+    from experiments.ensemble import TUNED, TUNED_FOR
+
+    return TrainConfig(model=model, episodes=episodes, **TUNED[TUNED_FOR[model]])
+
+
+def main(argv=None) -> dict:
+    p = base_parser("floor", __doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=50)
+    p.add_argument("--episodes", type=int, default=1500)
+    p.add_argument("--models", nargs="+", default=list(MODEL_NAMES), choices=MODEL_NAMES)
+    p.add_argument("--chunk", type=int, default=25)
+    args = p.parse_args(argv)
+    if args.quick:
+        args.seeds, args.episodes, args.chunk = 2, 4, 2
+    repeats = args.repeats or (2 if args.quick else 5)
+    seeds = list(range(args.seeds))
+    clock = _CompileClock()
+    t0 = time.perf_counter()
+    max_steps = TrainConfig(model="classical").max_steps
+    rates = {"matmul_gflops": matmul_rate(args.seeds, max_steps, repeats),
+             "circuits_per_s": circuit_rate(args.seeds * max_steps, repeats),
+             "loop_iteration_s": loop_iteration_s(repeats)}
+    print(f"[floor] batched matmul {rates['matmul_gflops']:.1f} GFLOP/s, exact circuits "
+          f"{rates['circuits_per_s']:.3g}/s, loop iteration "
+          f"{rates['loop_iteration_s'] * 1e6:.2f} us")
+    rows = {}
+    for model in args.models:
+        row = bench_model(model, study_config(model, args.episodes), seeds, rates, clock,
+                          args.chunk, repeats)
+        rows[model] = row
+        print(f"[floor] {model}: {row['useful_agent_steps']:.3g} agent-steps, "
+              f"{row['useful_flop']:.3g} FLOP; wall {row['wall_s']:.1f} s = compile "
+              f"{row['compile_s']:.1f} + rollout {row['rollout_s']:.1f} + update "
+              f"{row['update_s']:.1f} + host {row['host_s']:.1f}; "
+              f"{row['achieved_gflops']:.2f} GFLOP/s; floor {row['floor_s']:.2f} s, "
+              f"wall/floor {row['wall_over_floor']:.1f}x (without compile "
+              f"{row['run_over_floor']:.1f}x)", file=sys.stdout, flush=True)
+    total = time.perf_counter() - t0
+    print(f"[floor] study total {total:.1f} s (under the machine's current load)")
+    payload = {"benchmark": "floor", "quick": args.quick, "seeds": args.seeds,
+               "episodes": args.episodes, "rates": rates, "models": rows,
+               "study_wall_s": total}
+    write_json(args.out, payload)
+    return payload
+
+
+if __name__ == "__main__":
+    main()
