@@ -471,22 +471,28 @@ def test_gradient_clipping_scales_to_the_global_norm():
     leaves = [np.asarray(x, np.float64) for x in jax.tree.leaves(g.actor)]
     norm = np.sqrt(sum((x**2).sum() for x in leaves))
     assert norm > 0.05  # the clip is active
-    for mu, x in zip(jax.tree.leaves(new.actor_opt[0].mu), leaves):
+    for mu, x in zip(jax.tree.leaves(new.actor_opt.mu), leaves):
         np.testing.assert_allclose(mu, 0.1 * x * 0.05 / norm, rtol=1e-4, atol=1e-9)
 
 
 def test_inactive_options_leave_an_agent_unchanged(tiny_run):
     """In a batch that compiles clipping and the entropy bonus in (one agent uses each),
     an agent with neither (``inf`` norm, β = 0) trains exactly as in the default run; the
-    option's agents train differently."""
+    option's agents end with other parameters. (Parameters compare to float rounding: a
+    batch of 3 vectorises differently from one of 5, a few ulp.)"""
     from qjax.agents import train_batch
 
     cfgs = [TINY, TINY.replace(max_grad_norm=1e-3), TINY.replace(entropy_coef=0.5)]
     r = train_batch(cfgs, [SEEDS[0]] * 3, progress=False, chunk_episodes=4)
     np.testing.assert_array_equal(r.returns[0], tiny_run.returns[0])
     assert r.solved_episode[0] == tiny_run.solved_episode[0]
+    for a, b in zip(jax.tree.leaves(_row(r.actor_params, 0)),
+                    jax.tree.leaves(_row(tiny_run.actor_params, 0))):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     for i in (1, 2):
-        assert not np.array_equal(r.returns[i], r.returns[0], equal_nan=True)
+        diff = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(
+            jax.tree.leaves(_row(r.actor_params, i)), jax.tree.leaves(_row(r.actor_params, 0))))
+        assert diff > 1e-3, (i, diff)
 
 
 def test_entropy_bonus_in_the_actor_loss():
@@ -519,3 +525,15 @@ def test_entropy_bonus_in_the_actor_loss():
                                    rtol=1e-3, atol=1e-6)
     assert any(np.abs(np.asarray(a) - z).max() > 1e-6
                for a, z in zip(jax.tree.leaves(g1.actor), jax.tree.leaves(g0.actor)))
+
+
+def test_progress_off_a_terminal_is_one_line_per_chunk(capsys, tiny_run):
+    """With stderr not a terminal, progress prints one plain line per chunk (no ``\\r``
+    frames in a log)."""
+    train(TINY, SEEDS, progress=True, chunk_episodes=4, desc="tiny")
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("tiny:")]
+    assert "\r" not in err
+    n_chunks = -(-tiny_run.episodes_run // 4)
+    assert len(lines) == n_chunks, err
+    assert lines[-1].startswith(f"tiny: {tiny_run.episodes_run}/{TINY.episodes} ep, solved ")
