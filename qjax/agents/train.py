@@ -41,6 +41,7 @@ import numpy as np
 import optax
 from jax import lax
 
+from qjax import validate
 from qjax.agents.acting import Transition, make_collect
 from qjax.agents.config import TrainConfig
 from qjax.agents.state import (
@@ -87,18 +88,9 @@ _AXIS = "agents"
 
 
 def validate_seeds(seeds: Sequence[int]) -> list[int]:
-    """Refuse empty, non-integer, negative or duplicated seeds."""
-    seeds = list(seeds)
-    if not seeds:
-        raise ValueError("need at least one seed")
-    out = []
-    for s in seeds:
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise ValueError(f"seeds must be non-negative integers, got {s!r}")
-        out.append(int(s))
-    if len(set(out)) != len(out):
-        raise ValueError(f"seeds must be distinct, got {out}")
-    return out
+    """Refuse empty, non-integer, duplicated seeds and seeds outside ``[0, 2**32 - 1]``
+    (the range ``jax.random.key`` maps one-to-one)."""
+    return validate.seed_list(seeds)
 
 
 def packs_update(config: TrainConfig) -> bool:
@@ -379,9 +371,7 @@ _ARRAY_LEAVES = ("actor_lr", "critic_lr", "gamma", "huber_delta", "normalize_ret
 def _check_batch(configs: list, seeds: Sequence[int], chunk_episodes) -> list[int]:
     if not configs or len(configs) != len(seeds):
         raise ValueError("need one config per seed (and at least one)")
-    for s in seeds:
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise ValueError(f"seeds must be non-negative integers, got {s!r}")
+    seeds = validate.seed_list(seeds, distinct=False)
     static = static_config(configs[:1])[0]
     for c in configs[1:]:
         if static_config([c])[0] != static or c.episodes != configs[0].episodes:
@@ -390,7 +380,7 @@ def _check_batch(configs: list, seeds: Sequence[int], chunk_episodes) -> list[in
     if isinstance(chunk_episodes, bool) or not isinstance(chunk_episodes, int) \
             or chunk_episodes <= 0:
         raise ValueError(f"chunk_episodes must be a positive integer, got {chunk_episodes!r}")
-    return [int(s) for s in seeds]
+    return seeds
 
 
 class _Progress:
