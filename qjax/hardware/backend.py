@@ -76,6 +76,8 @@ class Program:
         waveform_length: samples per waveform slot (288 for 120 ns at 2.4 GSa/s).
         n_waveform_slots: number of ``assignWaveIndex`` slots the HDAWG program declares.
         ct_header_version: the command-table header version the tables carry.
+        ct_validated_by: what checked the program's tables when it was made, in words
+            (:func:`qjax.hardware.command_table.validate`'s answer).
     """
 
     shots: int
@@ -89,6 +91,7 @@ class Program:
     waveform_length: int = 288
     n_waveform_slots: int = 3
     ct_header_version: str = "0.2"
+    ct_validated_by: str = ""
 
     @property
     def shot_time_s(self) -> float:

@@ -23,23 +23,22 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = [
-    "HDAWG_SAMPLE_RATE_HZ",
-    "RESET_WAIT_DEFAULT_US",
-    "RESET_WAIT_OPTIMISED_US",
-    "UHFQA_SAMPLE_RATE_HZ",
-    "WAVEFORM_GRANULARITY",
-    "WAVEFORM_MIN_LENGTH",
-    "Calibration",
-]
+from qjax.hardware.devices import (
+    HDAWG_MAX_SAMPLE_RATE_HZ,
+    HDAWG_SAMPLE_RATE_HZ,
+    HDAWG_WAVEFORM_MEMORY_SAMPLES,
+    MAX_PLAYZERO_SAMPLES,
+    UHFQA_MAX_INTEGRATION,
+    UHFQA_SAMPLE_RATE_HZ,
+    WAVEFORM_GRANULARITY,
+    WAVEFORM_MIN_LENGTH,
+)
+from qjax.hardware.waveforms import gaussian_envelope
+
+__all__ = ["RESET_WAIT_DEFAULT_US", "RESET_WAIT_OPTIMISED_US", "Calibration"]
 
 RESET_WAIT_DEFAULT_US = 398.0
 RESET_WAIT_OPTIMISED_US = 220.0
-HDAWG_SAMPLE_RATE_HZ = 2.4e9
-UHFQA_SAMPLE_RATE_HZ = 1.8e9
-WAVEFORM_GRANULARITY = 16  # HDAWG waveform lengths are multiples of 16 samples
-WAVEFORM_MIN_LENGTH = 32  # ... and at least 32 samples
-UHFQA_MAX_INTEGRATION = 4096  # UHFQA integration weights hold at most 4096 samples
 
 
 def _finite(name: str, value) -> float:
@@ -88,12 +87,22 @@ class Calibration:
     awg_core: int = 0
 
     def __post_init__(self):
+        # Each field is checked on its own first, against the instrument's limits
+        # (qjax.hardware.devices), so that no derived quantity (samples, memory) is ever
+        # computed from an out-of-range value; every message names the field.
         if not isinstance(self.qubit, str) or not self.qubit:
             raise ValueError(f"calibration qubit must be a non-empty string, got {self.qubit!r}")
         for name in ("drive_frequency_hz", "readout_frequency_hz", "pulse_duration_ns",
                      "sample_rate_hz", "readout_duration_us", "readout_sample_rate_hz"):
             if _finite(name, getattr(self, name)) <= 0:
                 raise ValueError(f"calibration field {name} must be > 0, got {getattr(self, name)}")
+        if self.sample_rate_hz > HDAWG_MAX_SAMPLE_RATE_HZ:
+            raise ValueError(f"calibration field sample_rate_hz = {self.sample_rate_hz:g} exceeds "
+                             f"the HDAWG's {HDAWG_MAX_SAMPLE_RATE_HZ:g} Sa/s")
+        if self.readout_sample_rate_hz > UHFQA_SAMPLE_RATE_HZ:
+            raise ValueError(f"calibration field readout_sample_rate_hz = "
+                             f"{self.readout_sample_rate_hz:g} exceeds the UHFQA's "
+                             f"{UHFQA_SAMPLE_RATE_HZ:g} Sa/s")
         amp = _finite("pi_amplitude", self.pi_amplitude)
         if not 0 < amp <= 1:
             raise ValueError(
@@ -110,7 +119,17 @@ class Calibration:
         if isinstance(self.awg_core, bool) or not isinstance(self.awg_core, int) \
                 or not 0 <= self.awg_core < 4:
             raise ValueError(f"awg_core must be an HDAWG8 core 0..3, got {self.awg_core!r}")
+        self._check_sample_counts()
+
+    def _check_sample_counts(self) -> None:
+        """The fields' sample counts against the sequencer grid and the memories."""
         n = self.pulse_duration_ns * 1e-9 * self.sample_rate_hz
+        # three waveform slots per channel in waveform mode share the waveform memory
+        if 3 * n > HDAWG_WAVEFORM_MEMORY_SAMPLES:
+            raise ValueError(
+                f"calibration field pulse_duration_ns = {self.pulse_duration_ns:g} is {n:.4g} "
+                f"samples per pulse at {self.sample_rate_hz:g} Sa/s; three pulses must fit the "
+                f"HDAWG's waveform memory of {HDAWG_WAVEFORM_MEMORY_SAMPLES} samples per channel")
         if abs(n - round(n)) > 1e-6:
             raise ValueError(
                 f"pulse_duration_ns={self.pulse_duration_ns} at sample_rate_hz="
@@ -123,8 +142,13 @@ class Calibration:
         m = self.readout_duration_us * 1e-6 * self.readout_sample_rate_hz
         if round(m) > UHFQA_MAX_INTEGRATION:
             raise ValueError(
-                f"readout_duration_us={self.readout_duration_us} is {m:g} UHFQA samples; "
-                f"the integration holds at most {UHFQA_MAX_INTEGRATION}")
+                f"calibration field readout_duration_us = {self.readout_duration_us} is {m:g} "
+                f"UHFQA samples; the integration holds at most {UHFQA_MAX_INTEGRATION}")
+        w = self.reset_wait_us * 1e-6 * self.sample_rate_hz
+        if w > MAX_PLAYZERO_SAMPLES:
+            raise ValueError(
+                f"calibration field reset_wait_us = {self.reset_wait_us:g} is {w:.4g} HDAWG "
+                f"samples; one playZero holds at most {MAX_PLAYZERO_SAMPLES}")
 
     # ---- derived quantities (never stored) -------------------------------------------------
     @property
@@ -156,8 +180,6 @@ class Calibration:
     def rabi_hz_per_unit_amplitude(self) -> float:
         """Rabi frequency (Hz) per unit AWG amplitude, fixed by ``pi_amplitude`` and the
         pulse area: ``A_π · 2π k · Σ g · dt = π``."""
-        from qjax.hardware.waveforms import gaussian_envelope
-
         area_s = float(gaussian_envelope(self.pulse_samples, self.gaussian_g0).sum()) * self.dt_s
         return 1.0 / (2.0 * self.pi_amplitude * area_s)
 

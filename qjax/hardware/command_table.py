@@ -23,14 +23,19 @@ from __future__ import annotations
 import functools
 import json
 import math
+import re
 from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from qjax.hardware.devices import MAX_CT_ENTRIES
+from qjax.hardware.waveforms import check_waveform_length, wrap_angle
+
 __all__ = [
     "DEFAULT_HEADER_VERSION",
+    "HEADER_VERSION_RE",
     "MAX_ENTRIES",
     "PHASE1_OFFSET_DEG",
     "check_command_table",
@@ -45,14 +50,15 @@ __all__ = [
 ]
 
 DEFAULT_HEADER_VERSION = "0.2"
-MAX_ENTRIES = 1024
+MAX_ENTRIES = MAX_CT_ENTRIES
 PHASE1_OFFSET_DEG = -90.0
+HEADER_VERSION_RE = re.compile(r"^\d{1,3}\.\d{1,3}(\.\d{1,3})?$")  # "0.2", "1.2.0"
+OFFLINE_CHECK = "qjax's structural check (amplitudes, phases, indices, fields)"
 
 
 def wrap_degrees(x):
-    """Wrap degrees to (−180, 180]."""
-    y = 180.0 - np.mod(180.0 - np.asarray(x, dtype=float), 360.0)
-    return float(y) if y.ndim == 0 else y
+    """Wrap degrees to (−180, 180]: :func:`qjax.hardware.waveforms.wrap_angle` at 180."""
+    return wrap_angle(x, 180.0)
 
 
 def _amp(value: float, where: str) -> float:
@@ -94,8 +100,6 @@ def make_entry(index: int, *, waveform: int, amplitude: float | None = None,
 
 def playzero_entry(index: int, length: int) -> dict:
     """An entry that plays ``length`` zero samples (a multiple of 16, ≥ 32)."""
-    from qjax.hardware.waveforms import check_waveform_length
-
     _index(index)
     return {"index": int(index),
             "waveform": {"playZero": True, "length": check_waveform_length(length)}}
@@ -114,8 +118,9 @@ def command_table(entries: Sequence[dict], *, header_version: str = DEFAULT_HEAD
     if len(entries) > MAX_ENTRIES:
         raise ValueError(
             f"a command table holds at most {MAX_ENTRIES} entries, got {len(entries)}")
-    if not isinstance(header_version, str) or not header_version:
-        raise ValueError(f"header_version must be a non-empty string, got {header_version!r}")
+    if not isinstance(header_version, str) or not HEADER_VERSION_RE.match(header_version):
+        raise ValueError(f"command-table header version must look like 0.2 or 1.2.0, got "
+                         f"{header_version!r}")
     header: dict = {"version": header_version}
     if user_string is not None:
         if len(user_string) > 30:
@@ -148,6 +153,8 @@ def ct_entries(amplitudes, phases_rad, *, mode: str,
         out = []
         for k, (a, p) in enumerate(zip(amplitudes, deg, strict=True)):
             a = _amp(a, f"entry {k}")
+            if not math.isfinite(p):
+                raise ValueError(f"entry {k}: phase must be finite, got {p}")
             out.append({"index": k, "waveform": {"index": 0},
                         "amplitude0": {"value": a}, "amplitude1": {"value": a},
                         "phase0": {"value": wrap_degrees(p)},
@@ -157,25 +164,42 @@ def ct_entries(amplitudes, phases_rad, *, mode: str,
 
 
 def check_command_table(table: dict) -> None:
-    """Our own structural checks (cheap; per step): the shapes a device would refuse."""
+    """Our own structural checks (cheap; per step): the shapes a device would refuse.
+
+    Every ``amplitude*`` and ``phase*`` value must be a finite number (amplitudes in
+    [−1, 1]): a NaN or an infinity is refused here, before any JSON is written or uploaded.
+    """
     if not isinstance(table, dict) or "header" not in table:
         raise ValueError("a command table is a dict with a 'header' (and a 'table')")
     entries = table.get("table", [])
+    if not isinstance(entries, list):
+        raise ValueError("a command table's 'table' is a list of entries")  # noqa: TRY004
     if len(entries) > MAX_ENTRIES:
         raise ValueError(f"a command table holds at most {MAX_ENTRIES} entries, got {len(entries)}")
     for e in entries:
+        if not isinstance(e, dict):
+            raise ValueError(f"a command-table entry is a dict, got {type(e).__name__}")  # noqa: TRY004
         _index(e.get("index"))
         for key in e:
             if key.startswith("amplitude") and key not in ("amplitude0", "amplitude1"):
                 raise ValueError(f"entry {e['index']}: {key} is not an HDAWG field "
                                  "(amplitude00/01/10/11 are the SHFSG's)")
+            if key in ("amplitude0", "amplitude1", "phase0", "phase1"):
+                _finite_value(e[key], f"entry {e['index']} {key}")
             if key.startswith("amplitude"):
                 _amp(e[key]["value"], f"entry {e['index']} {key}")
 
 
+def _finite_value(field, where: str) -> None:
+    value = field.get("value") if isinstance(field, dict) else None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value):
+        raise ValueError(f"{where}: value must be a finite number, got {value!r}")
+
+
 def to_json(table: dict) -> str:
-    """Compact JSON text as uploaded to ``awgs/n/commandtable/data``."""
-    return json.dumps(table, separators=(",", ":"))
+    """Compact JSON text as uploaded to ``awgs/n/commandtable/data`` (refuses NaN/inf)."""
+    return json.dumps(table, separators=(",", ":"), allow_nan=False)
 
 
 @functools.cache
@@ -185,30 +209,51 @@ def _offline_schema_text() -> str:
 
 
 def load_offline_schema() -> dict:
-    """zhinst-toolkit's bundled HDAWG command-table schema (header version "0.2")."""
+    """zhinst-toolkit's bundled HDAWG command-table schema (header version "0.2").
+
+    Raises:
+        ImportError: zhinst-toolkit is not installed (``pip install 'qjax[zhinst]'``).
+    """
     return json.loads(_offline_schema_text())
 
 
-def validate(table: dict, schema: dict | str | Path | None = None) -> None:
-    """Validate ``table`` with ``zhinst.toolkit.CommandTable`` against ``schema``.
+def validate(table: dict, schema: dict | str | Path | None = None) -> str:
+    """Check ``table`` (our structural checks), then with ``zhinst.toolkit.CommandTable``
+    against ``schema`` where zhinst-toolkit is installed.
 
     Args:
         table: the command-table dict.
         schema: a schema dict (e.g. the one a connected device reports), a path to one, or
             ``None`` for zhinst-toolkit's offline HDAWG schema.
+    Returns:
+        What validated the table, in words (for the command's output): zhinst-toolkit's
+        schema, or only :data:`OFFLINE_CHECK` when zhinst-toolkit is not installed and no
+        schema was given.
     Raises:
         ValueError: the table does not validate (the message is the validator's).
+        ImportError: a schema was given but zhinst-toolkit is not installed.
     """
-    from zhinst.toolkit import CommandTable
-
+    check_command_table(table)
+    try:
+        from zhinst.toolkit import CommandTable
+    except ImportError:
+        if schema is not None:
+            raise ImportError("validating against a device schema needs zhinst-toolkit: "
+                              "pip install 'qjax[zhinst]'") from None
+        return (f"{OFFLINE_CHECK}; zhinst-toolkit is not installed, so not its schema "
+                "(pip install 'qjax[zhinst]')")
+    where = "zhinst-toolkit's offline HDAWG schema"
     if schema is None:
         schema = load_offline_schema()
     elif isinstance(schema, (str, Path)):
+        where = f"the schema {schema}"
         schema = json.loads(Path(schema).read_text())
-    check_command_table(table)
+    else:
+        where = "the given schema"
     try:
         ct = CommandTable(schema)
         ct.update(table)
         ct.is_valid(raise_for_invalid=True)
     except Exception as e:  # zhinst raises ValidationError / its own types
         raise ValueError(f"command table does not validate against the schema: {e}") from e
+    return f"{OFFLINE_CHECK} and zhinst-toolkit's CommandTable against {where}"

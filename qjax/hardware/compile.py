@@ -3,8 +3,9 @@
 :class:`StepCompiler` holds what is fixed for a run (calibration, mode, the unit DRAG pulse,
 the programs) and turns each control step's angles into :class:`StepArtifacts`:
 
-1. ``prx_sequence(beta, theta)`` (:mod:`qjax.quantum.prx`): three ``(angle, phase)``.
-2. Wrap angles and phases to (−π, π]. A rotation by ``x + 2πk`` equals the rotation by ``x``
+1. ``prx_sequence(beta, theta)`` (:mod:`qjax.quantum.prx`, the one PRX decomposition):
+   three ``(angle, phase)``.
+2. Wrap angles and phases to (−π, π] (:func:`qjax.hardware.waveforms.wrap_angle`). A rotation by ``x + 2πk`` equals the rotation by ``x``
    times ``(−1)^k`` (a global phase), so wrapping changes no measurement; it keeps
    ``|A_π · angle/π| ≤ A_π ≤ 1`` for any trained θ.
 3. Amplitudes ``A_π · angle/π``; waveform mode bakes amplitude and phase into three I/Q
@@ -19,6 +20,7 @@ the tests.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -29,25 +31,14 @@ from qjax.hardware import command_table as ct
 from qjax.hardware import seqc
 from qjax.hardware.backend import Mode, Program, StepArtifacts
 from qjax.hardware.calibration import Calibration
-from qjax.hardware.waveforms import check_waveform, drag_base, drag_waveforms
+from qjax.hardware.waveforms import check_waveform, drag_base, drag_waveforms, wrap_angle
+from qjax.quantum.prx import prx_sequence
 
 __all__ = ["BYTES_PER_SAMPLE_PAIR", "StepCompiler", "wrapped_pulses"]
 
 BYTES_PER_SAMPLE_PAIR = 4  # HDAWG native format: interleaved 16-bit I and Q words
 _PI = math.pi
 _DEG = 180.0 / math.pi
-
-
-def _wrap(x: float, half: float = _PI) -> float:
-    """Wrap to (−half, half]: radians by default (scalar; same as
-    :func:`qjax.hardware.wrap_angle`), degrees with ``half=180``
-    (:func:`qjax.hardware.command_table.wrap_degrees`). Plain floats: ~10× faster than numpy."""
-    y = half - math.fmod(half - x, 2.0 * half)
-    if y <= -half:
-        y += 2.0 * half
-    elif y > half:
-        y -= 2.0 * half
-    return y
 
 
 def wrapped_pulses(beta, theta) -> tuple[np.ndarray, np.ndarray]:
@@ -64,21 +55,8 @@ def wrapped_pulses(beta, theta) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _pulses(beta, theta) -> tuple[list[float], list[float]]:
-    if isinstance(beta, np.ndarray) and beta.shape == (3,):
-        b1, b2, b3 = beta.tolist()
-    else:
-        b = np.asarray(beta, dtype=float)
-        if b.shape != (3,):
-            raise ValueError(f"beta must have shape (3,), got {b.shape}")
-        b1, b2, b3 = b.tolist()
-    t = float(theta)
-    if not (math.isfinite(b1) and math.isfinite(b2) and math.isfinite(b3)
-            and math.isfinite(t)):
-        raise ValueError(f"angles must be finite, got beta={[b1, b2, b3]}, theta={t}")
-    # The pulses of qjax.quantum.prx.prx_sequence (tested equal), wrapped.
-    angles = [_PI / 2, _wrap(float(b2)), _wrap(t)]
-    phases = [_PI / 2, _wrap(_PI / 2 - b1), _wrap(-b1 - b3)]
-    return angles, phases
+    pulses = prx_sequence(beta, theta)  # refuses a wrong shape and non-finite angles
+    return [wrap_angle(a) for a, _ in pulses], [wrap_angle(p) for _, p in pulses]
 
 
 class StepCompiler:
@@ -138,12 +116,17 @@ class StepCompiler:
                           sequence=tuple(range(p.n_pulses)), waveforms=waveforms,
                           waveform_length=p.waveform_length, n_waveform_slots=p.n_waveforms,
                           ct_header_version=self.header_version)
+        by = "nothing (validate_schema=False)"
         if validate_schema is not False:
             schema = validate_schema if isinstance(validate_schema, dict) else None
+            probe = self.compile(np.zeros(3), 0.0)
             if schema is not None or self.header_version == ct.DEFAULT_HEADER_VERSION:
-                probe = self.compile(np.zeros(3), 0.0)
-                ct.validate(probe.command_table, schema)
-        return program
+                by = ct.validate(probe.command_table, schema)
+            else:
+                ct.check_command_table(probe.command_table)
+                by = (f"{ct.OFFLINE_CHECK}; header version {self.header_version} is a "
+                      "device's, whose schema the zhinst backend checks at setup")
+        return dataclasses.replace(program, ct_validated_by=by)
 
     # ---- per control step --------------------------------------------------------------------
     def compile(self, beta, theta) -> StepArtifacts:
@@ -171,8 +154,8 @@ class StepCompiler:
             off = self.phase1_offset_deg
             for k in range(3):
                 a = amps[k]
-                p0 = _wrap(phases[k] * _DEG, 180.0)
-                p1 = _wrap(p0 + off, 180.0)
+                p0 = wrap_angle(phases[k] * _DEG, 180.0)
+                p1 = wrap_angle(p0 + off, 180.0)
                 entries.append({"index": k, "waveform": {"index": 0},
                                 "amplitude0": {"value": a}, "amplitude1": {"value": a},
                                 "phase0": {"value": p0}, "phase1": {"value": p1}})

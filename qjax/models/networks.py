@@ -126,6 +126,21 @@ class _HybridBase(nn.Module):
         h = nn.relu(self.hidden_layer(z))
         return self.output_layer(h)
 
+    def pqc_theta(self) -> jax.Array:
+        """θ, the PQC's trainable angle (radians, shape ``()``):
+        ``model.apply(variables, method="pqc_theta")``."""
+        return self.theta
+
+    def head_arrays(self) -> dict[str, jax.Array]:
+        """The classical head as arrays, ``model.apply(variables, method="head_arrays")``:
+        ``head(z) = relu(z · hidden_kernel.sum(0) + hidden_bias) @ out_kernel + out_bias``
+        (``hidden_kernel (repeat, hidden)``, ``hidden_bias (hidden,)``, ``out_kernel
+        (hidden, out)``, ``out_bias (out,)``), for a host-side evaluation of the head."""
+        hidden = self.hidden_layer.variables["params"]
+        out = self.output_layer.variables["params"]
+        return {"hidden_kernel": hidden["kernel"], "hidden_bias": hidden["bias"],
+                "out_kernel": out["kernel"], "out_bias": out["bias"]}
+
 
 class HybridActor(_HybridBase):
     """Hybrid actor: ``__call__(obs (..., 4), key=None) -> logits (..., 2)``.

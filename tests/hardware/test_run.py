@@ -4,7 +4,6 @@ import dataclasses
 import json
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy import stats
@@ -12,18 +11,19 @@ from scipy import stats
 from qjax.hardware import make_backend
 from qjax.hardware.command_table import validate
 from qjax.hardware.compile import StepCompiler
-from qjax.hardware.run import HybridPolicy, _env_fns, _make_head, main, run_episode
+from qjax.hardware.loop import CartPole, HybridPolicy, run_episode
+from qjax.hardware.run import main
 from qjax.hardware.seqc import compile_hdawg, compile_uhfqa
 
 
 def _scores(backend_name, *, episodes, shots, theta, seed):
-    env = _env_fns(50.0)
+    plant = CartPole.at(50.0)
     comp = StepCompiler()
     be = make_backend(backend_name, noise="vtt_q5", seed=seed)
     be.setup(comp.program(shots=shots))
     # a bang-bang policy on <Z> (push right iff <Z> > 0): its score depends on the shots
     pol = HybridPolicy(theta=theta, head=lambda z: np.array([0.0, z]), source={})
-    return np.array([run_episode(policy=pol, compiler=comp, backend=be, env=env,
+    return np.array([run_episode(policy=pol, compiler=comp, backend=be, plant=plant,
                                  key=jax.random.key(e))["score"] for e in range(episodes)])
 
 
@@ -37,18 +37,6 @@ def test_emulated_loop_and_analytic_simulator_give_the_same_score_distribution()
     assert stats.ks_2samp(emu, ana).pvalue > 1e-3
     se = np.sqrt(emu.var(ddof=1) / len(emu) + ana.var(ddof=1) / len(ana))
     assert abs(emu.mean() - ana.mean()) < 5 * se
-
-
-def test_numpy_head_equals_flax_head():
-    from qjax.models import make_models
-
-    actor, _ = make_models("hybrid_exact")
-    variables = jax.tree.map(np.asarray, actor.init(jax.random.key(3), jnp.zeros((4,))))
-    head = _make_head(actor, variables)
-    assert head.__name__ == "np_head"
-    for z in np.linspace(-1, 1, 41):
-        ref = np.asarray(actor.apply(variables, jnp.float32(z), method="head"))
-        np.testing.assert_allclose(head(z), ref, atol=1e-5)
 
 
 def test_cli_writes_table_json_and_figure(tiny_checkpoint, tmp_path, capsys):
@@ -166,7 +154,7 @@ class _Recorder:
 
 @pytest.fixture
 def recorder(monkeypatch):
-    import qjax.hardware.run as run_mod
+    import qjax.hardware.loop as run_mod
 
     _MADE.clear()
     real = run_mod.make_backend
@@ -234,7 +222,7 @@ def test_multi_backend_run_prints_rates_and_the_table2_ratio(tiny_checkpoint, tm
 
 def test_unreachable_zhinst_exits_2_naming_host_and_port(tiny_checkpoint, tmp_path, capsys,
                                                          monkeypatch, closed_port):
-    import qjax.hardware.run as run_mod
+    import qjax.hardware.loop as run_mod
 
     closed = []
     real = run_mod.make_backend
@@ -258,12 +246,12 @@ def test_unreachable_zhinst_exits_2_naming_host_and_port(tiny_checkpoint, tmp_pa
     assert f"127.0.0.1:{port}" in err and "Traceback" not in err
     assert "episode" not in err  # it fails at the start: no episode ran on the emulator first
     assert sorted(closed) == ["emulator", "zhinst"]
-    assert not (tmp_path / "out").exists()
+    assert not list((tmp_path / "out").iterdir())  # checked writable, nothing written
 
 
 def test_backend_error_mid_run_stops_the_loop_and_exits_2(tiny_checkpoint, tmp_path, capsys,
                                                           monkeypatch):
-    import qjax.hardware.run as run_mod
+    import qjax.hardware.loop as run_mod
 
     _MADE.clear()
     made = _MADE
@@ -280,7 +268,7 @@ def test_backend_error_mid_run_stops_the_loop_and_exits_2(tiny_checkpoint, tmp_p
     assert "error: dev8123 rejected the command table" in capsys.readouterr().err
     (be,) = made
     assert be.steps == 3 and be.closed == 1 and len(be.programs) == 1  # no later shot count
-    assert not (tmp_path / "out").exists()
+    assert not list((tmp_path / "out").iterdir())  # checked writable, nothing written
 
 
 @pytest.mark.slow

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from qjax.hardware import timing
+from qjax.hardware.cli import timing as timing_cli
 from qjax.hardware.timing import (
     PAPER_IQM_STACK_HZ,
     PAPER_LOW_LEVEL_HZ,
@@ -161,7 +161,7 @@ def test_fit_refuses_inconsistent_given_parameters():
 def test_cli_prints_table_and_writes_figure(tmp_path, capsys):
     params = tmp_path / "p.json"
     params.write_text(json.dumps({"host_compile_s": 0.002}))
-    assert timing.main(["--out", str(tmp_path), "--params", str(params)]) == 0
+    assert timing_cli.main(["--out", str(tmp_path), "--params", str(params)]) == 0
     out = capsys.readouterr().out
     assert "220 µs" in out and "restless" in out and "20 Hz" in out
     for n in PAPER_SHOTS:
@@ -171,15 +171,15 @@ def test_cli_prints_table_and_writes_figure(tmp_path, capsys):
     data = json.loads((tmp_path / "latency_model.json").read_text())
     assert data["model"]["host_compile_s"] == 0.002
     assert data["fit"]["intercept_s"] == pytest.approx(fit_low_level().intercept_s)
-    assert timing.main(["--params", str(tmp_path / "missing.json")]) == 2
+    assert timing_cli.main(["--params", str(tmp_path / "missing.json")]) == 2
     bad = tmp_path / "bad.json"
     bad.write_text('{"transfer_latency_s": "fast"}')
-    assert timing.main(["--params", str(bad)]) == 2
+    assert timing_cli.main(["--params", str(bad)]) == 2
     assert "transfer_latency_s must be a number" in capsys.readouterr().err
 
 
 def test_cli_measures_the_host_compile(capsys):
-    assert timing.main(["--measure-host", "--shots", "1024"]) == 0
+    assert timing_cli.main(["--measure-host", "--shots", "1024"]) == 0
     out = capsys.readouterr().out
     line = next(x for x in out.splitlines() if x.strip().startswith("fixed"))
     host_ms = float(line.split("host")[1].split("ms")[0])

@@ -642,8 +642,9 @@ def test_setup_again_reuses_the_session_and_stops_the_previous_program_first():
 
 def test_cli_plan_and_a_dry_step_on_a_device_with_a_newer_schema(monkeypatch, capsys):
     from qjax.hardware import zhinst_backend as zb
+    from qjax.hardware.cli import zhinst as zhinst_cli
 
-    assert zb.main(["--plan", "--hdawg", HD, "--uhfqa", QA]) == 0
+    assert zhinst_cli.main(["--plan", "--hdawg", HD, "--uhfqa", QA]) == 0
     out = capsys.readouterr().out
     for name in WAVEFORM_MODE_TRANSFERS:
         assert f"[{name}]" in out
@@ -654,14 +655,14 @@ def test_cli_plan_and_a_dry_step_on_a_device_with_a_newer_schema(monkeypatch, ca
     server = FakeDataServer(schema=schema)
     monkeypatch.setattr(zb, "_probe_tcp", lambda *a: None)
     monkeypatch.setattr("zhinst.toolkit.Session", _factory(server))
-    assert zb.main(["--hdawg", HD, "--uhfqa", QA, "--shots", "16"]) == 0
+    assert zhinst_cli.main(["--hdawg", HD, "--uhfqa", QA, "--shots", "16"]) == 0
     cap = capsys.readouterr()
     res = json.loads(cap.out)
     assert res["header_version"] == "1.2.0" and res["shots"] == 16 and "1.2.0" in cap.err
     assert json.loads(server.values[f"/{HD}/awgs/0/commandtable/data"])["header"] == {
         "version": "1.2.0"}
     # an explicit version the device refuses is an error, exit 2, nothing left on
-    assert zb.main(["--hdawg", HD, "--uhfqa", QA, "--header-version", "0.2"]) == 2
+    assert zhinst_cli.main(["--hdawg", HD, "--uhfqa", QA, "--header-version", "0.2"]) == 2
     assert "error: " in capsys.readouterr().err
     assert server.values[f"/{HD}/sigouts/0/on"] == 0
 

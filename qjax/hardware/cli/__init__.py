@@ -1,0 +1,1 @@
+"""The hardware commands' flags, printing, tables, figures and file writing."""

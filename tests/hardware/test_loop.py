@@ -1,0 +1,109 @@
+"""The host loop's own parts: the plant against Gymnasium and qjax.env, the numpy head and θ
+against the flax module, and a step that dispatches no JAX."""
+
+import dataclasses
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qjax.env import CartPoleParams, reset, step
+from qjax.hardware import make_backend
+from qjax.hardware.compile import StepCompiler
+from qjax.hardware.loop import (
+    CartPole,
+    HybridPolicy,
+    cartpole_step,
+    numpy_head,
+    policy_theta,
+    run_episode,
+)
+from qjax.models import make_models
+
+
+@pytest.mark.parametrize("integrator", ["euler", "semi-implicit"])
+def test_plant_is_gymnasiums_cartpole_bit_for_bit(integrator):
+    env = gym.make("CartPole-v1", max_episode_steps=None).unwrapped
+    env.kinematics_integrator = "euler" if integrator == "euler" else "semi-implicit"
+    plant = CartPole(CartPoleParams(integrator=integrator))
+    rng = np.random.default_rng(0)
+    for ep in range(10):
+        env.reset(seed=ep)
+        state = np.array(env.state, dtype=np.float64)
+        for _ in range(200):
+            a = int(rng.integers(2))
+            _, _, term, _, _ = env.step(a)
+            state, fell = cartpole_step(plant, state, a)
+            np.testing.assert_array_equal(state, env.state)
+            assert fell == term
+            if fell:
+                break
+
+
+def test_plant_follows_qjax_env_in_float32():
+    plant = CartPole.at(50.0)
+    jstep = jax.jit(lambda s, a: step(None, s, a, plant.params))
+    for ep in range(5):
+        key = jax.random.key(ep)
+        obs, st = reset(key, plant.params)
+        state = plant.reset(key)
+        np.testing.assert_array_equal(state, np.asarray(obs, np.float64))
+        for t in range(60):
+            a = t % 2
+            obs, st, _, term, _, _ = jstep(st, a)
+            state, fell = cartpole_step(plant, state, a)
+            # float32 vs float64 rounding over 60 steps: a few float32 ulps of |state| <= 3
+            np.testing.assert_allclose(state, np.asarray(obs), atol=1e-5)
+            assert fell == bool(term)
+
+
+def _actor():
+    actor, _ = make_models("hybrid_exact")
+    return actor, jax.tree.map(np.asarray, actor.init(jax.random.key(3), jnp.zeros((4,))))
+
+
+def test_numpy_head_equals_flax_head():
+    actor, variables = _actor()
+    head = numpy_head(actor, variables)
+    for z in np.linspace(-1, 1, 41):
+        ref = np.asarray(actor.apply(variables, jnp.float32(z), method="head"))
+        np.testing.assert_allclose(head(z), ref, atol=1e-5)
+
+
+def test_theta_is_the_modules():
+    actor, variables = _actor()
+    theta = policy_theta(actor, variables)
+    assert theta == float(variables["params"]["theta"])
+    # and it is the angle the circuit uses: the module's exact <Z> at the PRX angles
+    obs = jnp.array([0.0, 0.3, -0.1, 0.2])
+    moved = jax.tree.map(lambda x: x, variables)
+    moved["params"]["theta"] = np.float32(theta + 2 * np.pi)
+    z0 = actor.apply(variables, obs, method="expval")
+    z1 = actor.apply(moved, obs, method="expval")
+    np.testing.assert_allclose(z0, z1, atol=1e-5)
+
+
+def test_a_step_dispatches_no_jax():
+    """With JAX's transfer guard set to disallow, any jax.numpy call on host data inside the
+    step raises; the episode (reset precomputed) runs through."""
+    actor, variables = _actor()
+    pol = HybridPolicy(theta=policy_theta(actor, variables), head=numpy_head(actor, variables),
+                       source={})
+    comp = StepCompiler()
+    be = make_backend("emulator", noise="vtt_q5", seed=0)
+    be.setup(comp.program(shots=64))
+    start = CartPole.at(50.0).reset(jax.random.key(0))
+
+    @dataclasses.dataclass(frozen=True)
+    class Fixed(CartPole):
+        def reset(self, key):
+            return start
+
+    plant = Fixed(CartPoleParams())
+    with jax.transfer_guard("disallow"):
+        ep = run_episode(policy=pol, compiler=comp, backend=be, plant=plant, key=None)
+    assert ep["score"] >= 1 and len(ep["host_s"]) == ep["score"]
+    with pytest.raises(Exception, match="[Dd]isallowed"), jax.transfer_guard("disallow"):
+        jnp.asarray(np.ones(3)) + 1
