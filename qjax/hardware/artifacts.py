@@ -94,6 +94,9 @@ def write_dry_run(out_dir: str | Path, program: Program, step: StepArtifacts) ->
     Returns:
         the files written.
     """
+    check_program(program)
+    check_step(program, step)  # NaN/inf samples, amplitudes and phases: refused, nothing written
+    table_text = json.dumps(step.command_table, indent=2, allow_nan=False) + "\n"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -105,7 +108,7 @@ def write_dry_run(out_dir: str | Path, program: Program, step: StepArtifacts) ->
 
     put("hdawg.seqc", program.hdawg_seqc)
     put("uhfqa.seqc", program.uhfqa_seqc)
-    put("command_table.json", json.dumps(step.command_table, indent=2) + "\n")
+    put("command_table.json", table_text)
     put("calibration.json", program.calibration.to_json() + "\n")
     meta = {"mode": program.mode, "shots": program.shots, "reset_wait_us": program.reset_wait_us,
             "sequence": list(program.sequence), "waveform_length": program.waveform_length,

@@ -197,7 +197,21 @@ BACKENDS: dict[str, tuple[str, str, str | None]] = {
 
 
 def register_backend(name: str, module: str, cls: str, extra: str | None = None) -> None:
-    """Add (or replace) a backend in the registry, loaded lazily by :func:`make_backend`."""
+    """Add (or replace) a backend in the registry, loaded lazily by :func:`make_backend`.
+
+    A Python-level registration (code naming code): ``module`` must be a dotted module name
+    and ``cls`` a class name; nothing is imported until :func:`make_backend` asks for it, and
+    the commands only ever pass names that are already keys of :data:`BACKENDS`.
+
+    Raises:
+        ValueError: a name that is not an identifier (dotted for ``module``).
+    """
+    if not (isinstance(name, str) and name.isidentifier()):
+        raise ValueError(f"backend name must be an identifier, got {name!r}")
+    if not (isinstance(module, str) and all(p.isidentifier() for p in module.split("."))):
+        raise ValueError(f"backend module must be a dotted module name, got {module!r}")
+    if not (isinstance(cls, str) and cls.isidentifier()):
+        raise ValueError(f"backend class must be an identifier, got {cls!r}")
     BACKENDS[name] = (module, cls, extra)
 
 

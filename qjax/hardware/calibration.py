@@ -237,8 +237,11 @@ class Calibration:
 
         try:
             data = yaml.safe_load(_read(source))
-        except yaml.YAMLError as e:
-            raise ValueError(f"calibration is not valid YAML: {e}") from None
+        except yaml.YAMLError as e:  # safe_load: a python/* tag is refused, never called
+            where = getattr(e, "problem_mark", None)
+            at = f" (line {where.line + 1}, column {where.column + 1})" if where else ""
+            what = getattr(e, "problem", None) or str(e).splitlines()[0]
+            raise ValueError(f"calibration is not valid YAML{at}: {what}") from None
         return cls.from_dict(data)
 
     @classmethod

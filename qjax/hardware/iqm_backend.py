@@ -46,6 +46,9 @@ if TYPE_CHECKING:
 __all__ = ["CIRCUITS", "IQMBackend", "IQMBackendError", "build_circuit", "ones_from_counts"]
 
 CIRCUITS = ("prx", "gates")
+# the offline fake backends of iqm.qiskit_iqm that ``fake=`` may name (an explicit table: a
+# typed name never selects any other attribute of that module)
+FAKE_BACKENDS = ("IQMFakeAdonis", "IQMFakeAphrodite", "IQMFakeApollo", "IQMFakeDeneb")
 
 
 class IQMBackendError(RuntimeError):
@@ -110,6 +113,8 @@ class IQMBackend:
                  optimization_level: int = 0):
         if circuit not in CIRCUITS:
             raise ValueError(f"unknown circuit {circuit!r}; valid: {', '.join(CIRCUITS)}")
+        if fake not in FAKE_BACKENDS:
+            raise ValueError(f"unknown fake backend {fake!r}; valid: {', '.join(FAKE_BACKENDS)}")
         if optimization_level not in (0, 1, 2, 3):
             raise ValueError(f"optimization_level must be 0..3, got {optimization_level!r}")
         self.url, self.quantum_computer, self._token = url, quantum_computer, token
@@ -164,10 +169,10 @@ class IQMBackend:
         if self.url is None:
             from iqm import qiskit_iqm
 
-            cls = getattr(qiskit_iqm, self.fake, None)
-            if cls is None:
-                raise IQMBackendError(f"iqm.qiskit_iqm has no fake backend {self.fake!r}")
-            return cls()
+            make = getattr(qiskit_iqm, self.fake, None)  # self.fake is in FAKE_BACKENDS
+            if make is None:
+                raise IQMBackendError(f"this iqm-client has no fake backend {self.fake!r}")
+            return make()
         from iqm.qiskit_iqm import IQMProvider
 
         auth = {} if self._token is None else {"token": self._token}

@@ -377,7 +377,7 @@ def summarise(name: str, program, eps: list[dict], wall_s: float, *, frequency_h
         "loop_it_s": 1.0 / float(np.mean(loop)),
         "bytes_per_step": float(np.mean(nb)),
         "score_mean": float(np.mean(scores)), "score_std": float(np.std(scores)),
-        "scores": scores, "wall_s": wall_s,
+        "scores": scores, "wall_s": wall_s, "ct_validated_by": program.ct_validated_by,
         "deadline_misses": [x["deadline_misses"] for x in eps],
         # the latency model (fit to Table 2) for this program: low-level path, IQM stack
         "model_low_level_it_s": float(program_model(program).rate_hz(shots)),

@@ -304,6 +304,7 @@ def _main(args) -> dict:
     if args.realtime:
         table += "\n\n" + format_realtime(rows)
     print(table)
+    print(f"command tables checked by {rows[0]['ct_validated_by']}")
     report.update({"agent": policy.source, "theta": policy.theta, "table": table,
                    "wall_s": time.perf_counter() - t0, "complete": True,
                    "max_steps": rows[0]["max_steps"], "frequency_hz": args.frequency[0]})

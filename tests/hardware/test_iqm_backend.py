@@ -106,8 +106,8 @@ def test_unreachable_server_is_a_clear_error_quickly(closed_port):
 def test_bad_input():
     with pytest.raises(ValueError, match="circuit"):
         IQMBackend(circuit="pulses")
-    with pytest.raises(IQMBackendError, match="no fake backend"):
-        IQMBackend(fake="IQMFakeNothing").setup(_program(shots=8))
+    with pytest.raises(ValueError, match="unknown fake backend"):
+        IQMBackend(fake="IQMFakeNothing")  # refused at construction: an explicit table
     assert ones_from_counts({"0": 3, "1": 5}, 8) == 5
     assert ones_from_counts({"0x1": 2, "0x0": 6}, 8) == 2
     with pytest.raises(IQMBackendError, match="add up to 7"):

@@ -71,9 +71,14 @@ def _cli(args) -> int:
     if args.plan:
         from qjax.hardware.seqc import compile_hdawg, compile_uhfqa
 
-        elf_h, _ = compile_hdawg(program.hdawg_seqc, sample_rate_hz=cal.sample_rate_hz,
-                                 index=cal.awg_core)
-        elf_q, _ = compile_uhfqa(program.uhfqa_seqc)
+        try:
+            elf_h, _ = compile_hdawg(program.hdawg_seqc, sample_rate_hz=cal.sample_rate_hz,
+                                     index=cal.awg_core)
+            elf_q, _ = compile_uhfqa(program.uhfqa_seqc)
+        except ImportError:
+            elf_h = elf_q = b""
+            print("# the ELFs are empty here: compiling SeqC needs zhinst-core "
+                  "(pip install 'qjax[zhinst]')")
         for title, plan in (("setup", setup_plan(program, cfg, hdawg_elf=elf_h, uhfqa_elf=elf_q)),
                             ("step", step_plan(program, cfg, step))):
             print(f"# {title}")
