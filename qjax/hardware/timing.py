@@ -42,7 +42,11 @@ from pathlib import Path
 
 import numpy as np
 
-from qjax.hardware.zhinst_plan import CT_MODE_TRANSFERS, WAVEFORM_MODE_TRANSFERS
+from qjax.hardware.zhinst_plan import (
+    CT_MODE_TRANSFERS,
+    WAVEFORM_MODE_TRANSFERS,
+    step_round_trips,
+)
 
 __all__ = [
     "CT_MODE_TRANSFERS",
@@ -51,6 +55,7 @@ __all__ = [
     "PAPER_LOW_LEVEL_HZ",
     "PAPER_LOW_LEVEL_STD_HZ",
     "PAPER_SHOTS",
+    "RESET_SCHEMES_S",
     "WAVEFORM_MODE_TRANSFERS",
     "Fit",
     "LatencyModel",
@@ -59,6 +64,7 @@ __all__ = [
     "fit_fixed_cost",
     "fit_low_level",
     "iqm_stack_s",
+    "lean_loop_rates",
     "max_fixed_overhead_s",
     "max_shots",
     "measure_default_step_s",
@@ -162,16 +168,21 @@ class StepTraffic:
 
     @classmethod
     def waveform_mode(cls, *, pulse_samples: int = 288,
-                      command_table_bytes: int = _CT_JSON_BYTES) -> StepTraffic:
-        """The paper's path: three new I/Q waveforms and a new command table per step."""
+                      command_table_bytes: int = _CT_JSON_BYTES,
+                      plan: str = "sequential") -> StepTraffic:
+        """The paper's path: three new I/Q waveforms and a new command table per step, with
+        the round trips of the zhinst backend's ``plan`` (``"sequential"``: the paper's
+        loop, what Table 2 is fitted with; ``"lean"``: two)."""
         return cls(waveform_bytes=_PULSES * pulse_samples * _RAW_BYTES_PER_SAMPLE_PAIR,
-                   command_table_bytes=command_table_bytes, transfers=WAVEFORM_MODE_TRANSFERS)
+                   command_table_bytes=command_table_bytes,
+                   transfers=step_round_trips(plan, "waveforms"))
 
     @classmethod
-    def ct_mode(cls, *, command_table_bytes: int = _CT_JSON_BYTES) -> StepTraffic:
+    def ct_mode(cls, *, command_table_bytes: int = _CT_JSON_BYTES,
+                plan: str = "sequential") -> StepTraffic:
         """CT-only upload: amplitude and phase per entry, no waveform write."""
         return cls(waveform_bytes=0, command_table_bytes=command_table_bytes,
-                   transfers=CT_MODE_TRANSFERS)
+                   transfers=step_round_trips(plan, "ct"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -471,6 +482,36 @@ def scenarios(model: LatencyModel, *, default_reset_s: float = 398e-6,
         "restless + CT-only": model.replace(
             traffic=ct, physics=dataclasses.replace(phys, reset_wait_s=0.0)),
     }
+
+
+RESET_SCHEMES_S = {"reset 398 us": 398e-6, "reset 220 us": 220e-6, "active reset": 5e-6,
+                   "restless": 0.0}
+
+
+def lean_loop_rates(model: LatencyModel, *, shots: Sequence[int] = PAPER_SHOTS,
+                    round_trips_s: Sequence[float] = (14.99e-3, 1e-3),
+                    resets_s: dict[str, float] | None = None,
+                    mode: str = "waveforms") -> dict[str, dict[float, dict[int, float]]]:
+    """Iterations/s of the zhinst backend's lean plan (its round-trip count read from
+    :func:`qjax.hardware.zhinst_plan.step_round_trips`), per reset scheme, round-trip
+    latency and shot count; host, bytes and per-shot overhead are ``model``'s.
+
+    Returns:
+        ``{scheme: {round_trip_s: {shots: rate_hz}}}``.
+    """
+    resets_s = RESET_SCHEMES_S if resets_s is None else resets_s
+    traffic = dataclasses.replace(model.traffic, transfers=step_round_trips("lean", mode))
+    if mode == "ct":
+        traffic = dataclasses.replace(traffic, waveform_bytes=0)
+    out: dict = {}
+    for name, reset in resets_s.items():
+        physics = dataclasses.replace(model.physics, reset_wait_s=_pos("reset", reset))
+        out[name] = {}
+        for rt in round_trips_s:
+            m = model.replace(traffic=traffic, physics=physics,
+                              transfer_latency_s=_pos("round trip", rt))
+            out[name][float(rt)] = {int(n): float(m.rate_hz(_shots(n))) for n in shots}
+    return out
 
 
 def max_fixed_overhead_s(model: LatencyModel, *, shots: int, target_hz: float,

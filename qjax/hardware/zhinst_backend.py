@@ -192,6 +192,15 @@ def _validate(validator, table: dict) -> None:
                                 f"{where}: {e.message}")
 
 
+def _last_value(items) -> int:
+    """The last value of a polled scalar node (``{"value": [...]}`` or ``{"vector": v}``)."""
+    last = items[-1]
+    if isinstance(last, dict):
+        v = last.get("value", last.get("vector"))
+        return int(np.asarray(v).ravel()[-1])
+    return int(np.asarray(last).ravel()[-1])
+
+
 # ---- live backend ---------------------------------------------------------------------------
 def _probe_tcp(host: str, port: int, timeout_s: float) -> None:
     try:
@@ -289,7 +298,8 @@ class ZhinstBackend:
                 self._apply(tr, timeout_s=10.0)
                 self.setup_s[tr.name] = time.perf_counter() - t0
             tr = Transfer("subscribe results")
-            self._connection().subscribe(_paths(program, cfg)["result_wave"])
+            for path in self._subscriptions(program):
+                self._connection().subscribe(path)
         except Exception as e:
             self._safe_stop(program)
             raise ZhinstDeviceError(f"setup failed at '{tr.name}' ({type(e).__name__}: {e}); "
@@ -362,7 +372,7 @@ class ZhinstBackend:
             raise ZhinstError(f"step {self._steps} refused before upload: {e}") from e
         timeout = cfg.run_timeout_s or (5.0 + 2.0 * program.device_time_s)
         transfer_s: dict[str, float] = {}
-        ones = None
+        self._round_trips = 0
         try:
             for tr in plan:
                 t0 = time.perf_counter()
@@ -370,7 +380,12 @@ class ZhinstBackend:
                 if tr.read is not None and tr.read.endswith("/commandtable/status"):
                     self._check_ct_status(value)
                 elif tr.read is not None:
-                    ones = decode_results(value, program.shots)
+                    bits, status = value
+                    if cfg.plan == "lean":  # the status came with the results (or is read)
+                        self._check_ct_status(status if status is not None else
+                                              self._call("getInt", _paths(program, cfg)[
+                                                  "ct_status"]))
+                    ones = decode_results(bits, program.shots)
                 transfer_s[tr.name] = time.perf_counter() - t0
         except ZhinstError as e:
             self._fail(f"step {self._steps} at '{tr.name}': {e}")
@@ -386,10 +401,15 @@ class ZhinstBackend:
         self._steps += 1
         return ExecResult(
             ones=int(ones), shots=program.shots, compile_s=step.compile_s,
-            upload_bytes=sum(tr.nbytes for tr in plan[:2 if program.mode == "waveforms" else 1]),
+            upload_bytes=sum(tr.payload_bytes for tr in plan),
             device_s=program.device_time_s, execute_s=time.perf_counter() - t_start,
             info={"transfer_s": transfer_s, "n_transfers": len(plan),
-                  "hdawg": cfg.hdawg, "uhfqa": cfg.uhfqa})
+                  "round_trips": self._round_trips, "hdawg": cfg.hdawg, "uhfqa": cfg.uhfqa})
+
+    def _subscriptions(self, program: Program) -> list[str]:
+        """The result wave; in the lean plan also the command-table status."""
+        p = _paths(program, self.config)
+        return [p["result_wave"]] + ([p["ct_status"]] if self.config.plan == "lean" else [])
 
     def _check_ct_status(self, status) -> None:
         status = int(status)
@@ -404,19 +424,24 @@ class ZhinstBackend:
     def _connection(self):
         return self._session.daq_server
 
+    def _call(self, method: str, *args):
+        """One call to the data server, waited for: one round trip (counted)."""
+        self._round_trips = getattr(self, "_round_trips", 0) + 1
+        return getattr(self._connection(), method)(*args)
+
     def _apply(self, tr: Transfer, *, timeout_s: float):
-        """Execute one :class:`Transfer` on the data server; returns the value read."""
-        daq = self._connection()
+        """Execute one :class:`Transfer` on the data server; returns the value read (for the
+        result wave: ``(bits, command-table status or None)``)."""
         if tr.writes:
             if tr.sync:
                 for path, value in tr.writes:
-                    daq.syncSetInt(path, int(value))
+                    self._call("syncSetInt", path, int(value))
             else:
-                daq.set([(path, value) for path, value in tr.writes])
+                self._call("set", [(path, value) for path, value in tr.writes])
         if tr.wait is not None:
             path, want = tr.wait
             t_end = time.perf_counter() + timeout_s
-            while int(daq.getInt(path)) != want:
+            while int(self._call("getInt", path)) != want:
                 if time.perf_counter() > t_end:
                     raise TimeoutError(f"{path} did not become {want}")
                 time.sleep(0.001)
@@ -424,20 +449,31 @@ class ZhinstBackend:
             return None
         if tr.read.endswith("/wave"):
             return self._read_results(tr.read, timeout_s)
-        return daq.getInt(tr.read)
+        return self._call("getInt", tr.read)
 
-    def _read_results(self, path: str, timeout_s: float) -> np.ndarray:
-        """Poll the subscribed result wave until one vector of ``shots`` values arrives."""
-        daq = self._connection()
+    def _read_results(self, path: str, timeout_s: float) -> tuple[np.ndarray, int | None]:
+        """Poll the subscriptions until one vector of ``shots`` values arrives; the first
+        poll records for the program's device time (nothing can arrive sooner), so a step
+        takes one poll when the link keeps up. Returns the bits and the last command-table
+        status update seen (``None`` if none came)."""
         shots = self._program.shots
+        status_path = _paths(self._program, self.config)["ct_status"]
         chunks: list[np.ndarray] = []
+        status = None
         t_end = time.perf_counter() + timeout_s
+        record_s = max(self._program.device_time_s, 0.001)
         while sum(len(c) for c in chunks) < shots:
-            data = daq.poll(0.005, 50, flat=True)
+            data = self._call("poll", record_s, 50, 0, True)
+            record_s = 0.005
             for key, val in (data or {}).items():
-                if str(key).lower() != path:
+                key = str(key).lower()
+                items = val if isinstance(val, list) else [val]
+                if key == status_path:
+                    status = _last_value(items)
                     continue
-                for item in (val if isinstance(val, list) else [val]):
+                if key != path:
+                    continue
+                for item in items:
                     vec = item.get("vector") if isinstance(item, dict) else item
                     chunks.append(np.asarray(vec, dtype=float).ravel())
             if time.perf_counter() > t_end:
@@ -445,7 +481,7 @@ class ZhinstBackend:
                 raise ZhinstResultError(f"UHFQA delivered {got} of {shots} results within "
                                         f"{timeout_s:.1f} s: is the trigger link wired and "
                                         "result/length equal to the shots?")
-        return np.concatenate(chunks)
+        return np.concatenate(chunks), status
 
     def _fail(self, reason: str) -> None:
         self._failed = reason
@@ -466,7 +502,8 @@ class ZhinstBackend:
         if self._session is not None and self._program is not None:
             self._safe_stop(self._program)
             with contextlib.suppress(Exception):
-                self._connection().unsubscribe(_paths(self._program, self.config)["result_wave"])
+                for path in self._subscriptions(self._program):
+                    self._connection().unsubscribe(path)
         self._session = self._hd = self._qa = None
         self._program = None
         self._failed = "closed"

@@ -24,6 +24,8 @@ from qjax.hardware.backend import Program, StepArtifacts
 
 __all__ = [
     "CT_MODE_TRANSFERS",
+    "LEAN_TRANSFERS",
+    "PLANS",
     "STEP_TRANSFERS",
     "WAVEFORM_MODE_TRANSFERS",
     "Transfer",
@@ -32,6 +34,7 @@ __all__ = [
     "readout_vectors",
     "setup_plan",
     "step_plan",
+    "step_round_trips",
     "stop_plan",
     "trigger_link",
     "waveform_vectors",
@@ -41,6 +44,9 @@ _SERIAL_RE = re.compile(r"^dev\d{3,6}$")
 _RESULT_SOURCE_THRESHOLD = 1  # qas/0/result/source: 1 = after threshold (0/1 per shot)
 
 # Round trips to the LabOne data server per control step, in the order step_plan makes them.
+# "sequential": one call per action, each waited for (what the paper's loop does, and what the
+# latency model is fitted to); "lean": one set transaction of every write, then the results
+# (and the command-table status) from the subscription.
 WAVEFORM_MODE_TRANSFERS = (
     "write waveforms",
     "upload command table",
@@ -52,7 +58,20 @@ WAVEFORM_MODE_TRANSFERS = (
     "read results",
 )
 CT_MODE_TRANSFERS = WAVEFORM_MODE_TRANSFERS[1:]
-STEP_TRANSFERS = {"waveforms": WAVEFORM_MODE_TRANSFERS, "ct": CT_MODE_TRANSFERS}
+LEAN_TRANSFERS = ("upload, arm and start", "read results and status")
+PLANS = ("lean", "sequential")
+STEP_TRANSFERS = {("sequential", "waveforms"): WAVEFORM_MODE_TRANSFERS,
+                  ("sequential", "ct"): CT_MODE_TRANSFERS,
+                  ("lean", "waveforms"): LEAN_TRANSFERS, ("lean", "ct"): LEAN_TRANSFERS}
+
+
+def step_round_trips(plan: str = "lean", mode: str = "waveforms") -> tuple[str, ...]:
+    """The names of one step's round trips under ``plan`` in ``mode`` (what
+    :func:`step_plan` makes, and what the latency model counts)."""
+    if (plan, mode) not in STEP_TRANSFERS:
+        raise ValueError(f"plan must be one of {PLANS} and mode 'waveforms' or 'ct', got "
+                         f"{plan!r}, {mode!r}")
+    return STEP_TRANSFERS[(plan, mode)]
 
 
 # ---- configuration --------------------------------------------------------------------------
@@ -82,6 +101,8 @@ class ZhinstConfig:
         outputs_on: switch the drive and readout outputs on at setup; ``False`` runs a dry
             step (everything programmed and executed, nothing reaches the fridge).
         validate_every_step: validate each step's table against the device schema (≈ 1 ms).
+        plan: ``"lean"`` (two round trips per step, see :func:`step_plan`) or
+            ``"sequential"`` (seven or eight, each action waited for).
     """
 
     host: str = "localhost"
@@ -103,6 +124,7 @@ class ZhinstConfig:
     drive_if_hz: float = 0.0
     outputs_on: bool = True
     validate_every_step: bool = True
+    plan: str = "lean"
 
     def __post_init__(self):
         for name in ("hdawg", "uhfqa"):
@@ -135,6 +157,9 @@ class ZhinstConfig:
         if not 0 <= int(self.qa_delay_samples) <= 1020:
             raise ValueError(f"qa_delay_samples must be 0..1020, got {self.qa_delay_samples}")
 
+        if self.plan not in PLANS:
+            raise ValueError(f"plan must be one of {PLANS}, got {self.plan!r}")
+
     @property
     def address(self) -> str:
         return f"{self.host}:{self.port}"
@@ -166,6 +191,11 @@ class Transfer:
     def nbytes(self) -> int:
         """Payload bytes of the writes (vectors and strings; scalars count 8)."""
         return sum(_nbytes(v) for _, v in self.writes)
+
+    @property
+    def payload_bytes(self) -> int:
+        """Bytes of the vector and string writes alone (waveforms, tables, ELFs)."""
+        return sum(_nbytes(v) for _, v in self.writes if not isinstance(v, (int, float)))
 
 
 def _nbytes(value) -> int:
@@ -323,36 +353,53 @@ def setup_plan(program: Program, config: ZhinstConfig, *, hdawg_elf: bytes,
 
 
 def step_plan(program: Program, config: ZhinstConfig, step: StepArtifacts) -> list[Transfer]:
-    """The round trips of one control step, in order (names: the latency model's).
+    """The round trips of one control step, in order (names: :func:`step_round_trips`).
+
+    ``config.plan == "lean"`` (two round trips): (1) one ``set`` of many nodes, a single
+    transaction that returns once the devices received it (LabOne ≥ 25.04 blocking sets):
+    the waveforms (waveform mode), the command table, the result-logger arm, the UHFQA and
+    then the HDAWG sequencer enable; (2) a ``poll`` of the subscribed result wave and
+    command-table status, for at least the step's device time (the results cannot come
+    sooner, and they come only once every shot ran, so no wait for the HDAWG's end). The
+    table was validated against the device's own schema before the set; a table the device
+    rejects anyway shows in the status read with the results, and the step fails with its
+    results discarded.
+
+    ``"sequential"``: each action its own call, the command-table status read before any
+    sequencer starts, the enables acknowledged (``syncSetInt``), the HDAWG's end waited for.
 
     Raises:
         ValueError: the step does not fit the program (before anything is uploaded).
     """
     check_step(program, step)
     p = _paths(program, config)
-    plan = []
+    waves: tuple = ()
     if program.mode == "waveforms":
         if not step.waveforms:
             raise ValueError("waveform mode: the step brings no waveforms")
-        vec = waveform_vectors(step.waveforms)
-        plan.append(Transfer(WAVEFORM_MODE_TRANSFERS[0], tuple(
-            (f"{p['awg']}/waveform/waves/{k}", v) for k, v in vec.items())))
+        waves = tuple((f"{p['awg']}/waveform/waves/{k}", v)
+                      for k, v in waveform_vectors(step.waveforms).items())
     elif step.waveforms:
         raise ValueError("CT mode: a step must not bring waveforms (the unit pulse is set once)")
     # the compiler's JSON text when it made one (check_step proved it equal to the dict)
     text = getattr(step, "command_table_json", "") or ct.to_json(step.command_table)
+    arm = ((f"{p['q']}/qas/0/result/reset", 1), (f"{p['q']}/qas/0/result/enable", 1))
+    if config.plan == "lean":
+        return [Transfer(LEAN_TRANSFERS[0], (*waves, (p["ct_data"], text), *arm,
+                                             (f"{p['qawg']}/enable", 1),
+                                             (f"{p['awg']}/enable", 1))),
+                Transfer(LEAN_TRANSFERS[1], read=p["result_wave"])]
     names = CT_MODE_TRANSFERS
-    plan += [
+    plan = [Transfer(WAVEFORM_MODE_TRANSFERS[0], waves)] if waves else []
+    return plan + [
         Transfer(names[0], ((p["ct_data"], text),)),
         Transfer(names[1], read=p["ct_status"]),
-        Transfer(names[2], ((f"{p['q']}/qas/0/result/reset", 1),
-                            (f"{p['q']}/qas/0/result/enable", 1))),
+        Transfer(names[2], arm),
         Transfer(names[3], ((f"{p['qawg']}/enable", 1),), sync=True),
         Transfer(names[4], ((f"{p['awg']}/enable", 1),), sync=True),
         Transfer(names[5], wait=(f"{p['awg']}/enable", 0)),
         Transfer(names[6], read=p["result_wave"]),
     ]
-    return plan
 
 
 def stop_plan(program: Program, config: ZhinstConfig) -> list[Transfer]:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from qjax.hardware import timing
 from qjax.hardware.cli import timing as timing_cli
 from qjax.hardware.timing import (
     PAPER_IQM_STACK_HZ,
@@ -184,3 +185,21 @@ def test_cli_measures_the_host_compile(capsys):
     line = next(x for x in out.splitlines() if x.strip().startswith("fixed"))
     host_ms = float(line.split("host")[1].split("ms")[0])
     assert 0 < host_ms < 5.0 and "measured here" in line
+
+
+def test_lean_loop_rates_count_the_zhinst_plans_round_trips():
+    from qjax.hardware.zhinst_plan import step_round_trips
+
+    m = LatencyModel()
+    rates = timing.lean_loop_rates(m, shots=[128, 1024], round_trips_s=(15e-3, 1e-3))
+    n_tr = len(step_round_trips("lean", "waveforms"))
+    assert n_tr == 2
+    for scheme, reset in timing.RESET_SCHEMES_S.items():
+        for rt in (15e-3, 1e-3):
+            for n in (128, 1024):
+                t = (m.host_compile_s + m.traffic.bytes / m.link_rate_bytes_per_s
+                     + n_tr * rt + n * (3 * 120e-9 + 1e-6 + reset + m.shot_overhead_s
+                                        + m.result_bytes_per_shot / m.link_rate_bytes_per_s))
+                assert rates[scheme][rt][n] == pytest.approx(1.0 / t, rel=1e-12)
+    # fewer round trips, faster: the lean plan beats the fitted 8-trip loop at every point
+    assert rates["reset 220 us"][15e-3][128] > float(m.rate_hz(128))

@@ -42,6 +42,7 @@ from qjax.hardware.zhinst_backend import (
     step_plan,
     waveform_vectors,
 )
+from qjax.hardware.zhinst_plan import LEAN_TRANSFERS, step_round_trips
 
 HD, QA = "dev8123", "dev2456"
 CAL = Calibration.vtt_q5()
@@ -214,9 +215,12 @@ class FakeDataServer:
                 table = json.loads(value)
             except (TypeError, ValueError):
                 self.values[status] = 0b1000
+                self._pending[status] = np.array([0b1000])
                 return
             ok = self._validator.is_valid(table) and not self.reject_uploads
             self.values[status] = 1 if ok else 0
+            # the device publishes its status after each upload (to a subscriber's poll)
+            self._pending[status] = np.array([self.values[status]])
         elif path.endswith("/enable") and "/awgs/" in path and int(value) == 1 \
                 and self.devices.get(path.split("/")[1], "").startswith("HDAWG"):
             self._run(path)
@@ -275,13 +279,18 @@ def _assert_writes_equal(got, want):
 def test_step_round_trips_are_the_latency_models():
     for mode, names in (("waveforms", WAVEFORM_MODE_TRANSFERS), ("ct", CT_MODE_TRANSFERS)):
         comp, prog = _program(mode)
-        plan = step_plan(prog, _config(), comp.compile([0.3, -0.2, 1.0], 0.8))
-        assert tuple(t.name for t in plan) == names
+        step = comp.compile([0.3, -0.2, 1.0], 0.8)
+        plan = step_plan(prog, _config(plan="sequential"), step)
+        assert tuple(t.name for t in plan) == names == step_round_trips("sequential", mode)
+        plan = step_plan(prog, _config(), step)
+        assert tuple(t.name for t in plan) == LEAN_TRANSFERS == step_round_trips("lean", mode)
     # the latency model's per-step bytes are the plan's (waveforms + command-table JSON)
     comp, prog = _program("waveforms")
-    plan = step_plan(prog, _config(), comp.compile([0.3, -0.2, 1.0], 0.8))
+    plan = step_plan(prog, _config(plan="sequential"), comp.compile([0.3, -0.2, 1.0], 0.8))
     assert plan[0].nbytes == StepTraffic().waveform_bytes
     assert plan[1].nbytes == pytest.approx(StepTraffic().command_table_bytes, rel=0.1)
+    lean = step_plan(prog, _config(), comp.compile([0.3, -0.2, 1.0], 0.8))
+    assert lean[0].payload_bytes == plan[0].nbytes + plan[1].nbytes
 
 
 def test_waveform_words_equal_toolkit_and_zhinst_utils():
@@ -307,7 +316,7 @@ def test_step_writes_equal_toolkits_write_to_waveform_memory_and_upload_to_devic
     hd = session.connect_device(HD)
     comp, prog = _program("waveforms")
     step = comp.compile([0.4, 1.1, -0.6], 2.5)
-    plan = step_plan(prog, _config(), step)
+    plan = step_plan(prog, _config(plan="sequential"), step)
 
     wf = Waveforms()
     for k, (i, q) in step.waveforms.items():
@@ -362,8 +371,7 @@ def test_live_path_writes_exactly_the_plans_in_order(mode):
         _assert_writes_equal(server.sets()[n0:],
                              [w for t in step_plan(prog, _config(), step) for w in t.writes])
         assert res.shots == 96 and 0 <= res.ones <= 96
-        assert set(res.info["transfer_s"]) == set(
-            WAVEFORM_MODE_TRANSFERS if mode == "waveforms" else CT_MODE_TRANSFERS)
+        assert tuple(res.info["transfer_s"]) == step_round_trips("lean", mode)
     # the table on the device is this step's: parse it back
     assert json.loads(server.values[f"/{HD}/awgs/0/commandtable/data"]) == step.command_table
     be.close()
@@ -498,16 +506,18 @@ def test_wrong_serial_and_wrong_device_type_write_nothing():
         ZhinstConfig(hdawg="8123")
 
 
-def _running_backend(**server_kw):
+def _running_backend(*, plan="lean", mode="waveforms", **server_kw):
     server = FakeDataServer(**server_kw)
-    comp, prog = _program("waveforms", shots=64)
-    be = ZhinstBackend(config=_config(run_timeout_s=0.5), session_factory=_factory(server))
+    comp, prog = _program(mode, shots=64)
+    be = ZhinstBackend(config=_config(run_timeout_s=0.5, plan=plan),
+                       session_factory=_factory(server))
     be.setup(prog)
     return server, comp, be
 
 
 def test_rejected_upload_stops_the_loop_and_never_runs_the_old_table():
-    server, comp, be = _running_backend()
+    """Sequential plan: the status is read before any sequencer starts."""
+    server, comp, be = _running_backend(plan="sequential")
     be.execute(comp.compile([0.1, 0.2, 0.3], 0.4))
     server.reject_uploads = True
     n0 = len(server.sets())
@@ -519,6 +529,38 @@ def test_rejected_upload_stops_the_loop_and_never_runs_the_old_table():
     server.reject_uploads = False
     with pytest.raises(ZhinstError, match="stopped.*rejected|stopped.*no valid"):
         be.execute(comp.compile([0.5, 0.6, 0.7], 0.8))
+
+
+def test_lean_plan_discards_the_results_of_a_rejected_upload():
+    """Lean plan: the status comes with the results; a rejected table fails the step, its
+    results are never returned, the sequencers are stopped and the loop refuses to go on."""
+    server, comp, be = _running_backend()
+    be.execute(comp.compile([0.1, 0.2, 0.3], 0.4))
+    server.reject_uploads = True
+    n0 = len(server.sets())
+    with pytest.raises(ZhinstUploadError, match="no valid command table"):
+        be.execute(comp.compile([0.5, 0.6, 0.7], 0.8))
+    assert (f"/{HD}/awgs/0/enable", 0) in server.sets()[n0:]
+    server.reject_uploads = False
+    with pytest.raises(ZhinstError, match="stopped"):
+        be.execute(comp.compile([0.5, 0.6, 0.7], 0.8))
+
+
+@pytest.mark.parametrize("mode", ["waveforms", "ct"])
+@pytest.mark.parametrize(("plan", "want"), [("lean", 2), ("sequential", None)])
+def test_round_trips_per_step_on_a_recording_session(mode, plan, want):
+    """Every call the backend makes to the data server during a step, recorded: the lean
+    plan is one set transaction and one poll; the sequential one a call per action."""
+    server, comp, be = _running_backend(plan=plan, mode=mode)
+    want = want or len(step_round_trips(plan, mode))
+    for k in range(3):
+        n0 = len(server.log)
+        res = be.execute(comp.compile([0.1 * k, 0.2, 0.3], 0.4 + k))
+        calls = [e[0] for e in server.log[n0:]]
+        assert len(calls) == want == res.info["round_trips"], calls
+        assert len(step_round_trips(plan, mode)) == want
+    if plan == "lean":
+        assert calls == ["set", "poll"]
 
 
 def test_json_parse_error_status_is_reported():
@@ -646,7 +688,7 @@ def test_cli_plan_and_a_dry_step_on_a_device_with_a_newer_schema(monkeypatch, ca
 
     assert zhinst_cli.main(["--plan", "--hdawg", HD, "--uhfqa", QA]) == 0
     out = capsys.readouterr().out
-    for name in WAVEFORM_MODE_TRANSFERS:
+    for name in LEAN_TRANSFERS:
         assert f"[{name}]" in out
     assert f"/{HD}/sigouts/0/on" not in out  # the CLI's dry step keeps the outputs off
     # live: without --header-version the CLI takes the device's one accepted version

@@ -30,11 +30,13 @@ from qjax.hardware.timing import (
     _shots,
     fit_fixed_cost,
     fit_low_level,
+    lean_loop_rates,
     max_fixed_overhead_s,
     max_shots,
     measure_default_step_s,
     scenarios,
 )
+from qjax.hardware.zhinst_plan import step_round_trips
 
 __all__ = ["main", "plot", "report"]
 
@@ -121,6 +123,16 @@ def report(fit: Fit, *, iqm_fixed: tuple[float, float, tuple[float, ...]] | None
       f"{lean.host_compile_s * 1e3:g} ms) gives max shots: " + "; ".join(
           f"{k}: " + ", ".join(f"{g:g} Hz → {max_shots(lsc[k], target_hz=g)}" for g in goals_hz)
           for k in ("reset 220 us", "active reset", "restless + CT-only")))
+    w("")
+    lean_rt = step_round_trips("lean", "waveforms")
+    w(f"  The zhinst backend's lean plan: {len(lean_rt)} round trips per step "
+      f"({'; '.join(lean_rt)}) against {m.traffic.n_transfers} in the fitted loop; "
+      "iterations / s (waveform mode, fitted host, bytes and per-shot overhead)")
+    rates = lean_loop_rates(m, shots=shots, round_trips_s=(m.transfer_latency_s, 1e-3))
+    w(f"  {'reset':>14} {'round trip':>10} " + " ".join(f"{n:>8}" for n in shots))
+    for scheme, by_rt in rates.items():
+        for rt, by_n in by_rt.items():
+            w(f"  {scheme:>14} {rt * 1e3:>8.2f}ms " + " ".join(_fmt_hz(by_n[n]) for n in shots))
     return "\n".join(lines)
 
 
@@ -280,6 +292,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                          for k, v in sc.items()},
             "ceilings_hz": {k: {str(n): float(v.ceiling_hz(n)) for n in args.shots}
                             for k, v in sc.items()},
+            "lean_loop_hz": {k: {f"{rt:g}": {str(n): r for n, r in by_n.items()}
+                                 for rt, by_n in by_rt.items()}
+                             for k, by_rt in lean_loop_rates(
+                                 fit.model, shots=args.shots,
+                                 round_trips_s=(fit.model.transfer_latency_s, 1e-3)).items()},
         }
         (out / "latency_model.json").write_text(json.dumps(data, indent=2) + "\n")
         print(f"\nwrote {png} and {out / 'latency_model.json'}")
