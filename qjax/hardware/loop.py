@@ -227,13 +227,13 @@ def run_episode(*, policy: HybridPolicy, compiler: StepCompiler, backend, plant:
             backend reports, waited out here) overruns it is a deadline miss.
     Returns:
         ``score``, ``host_s``, ``loop_s``, ``device_s``, ``bytes``, ``iqm_stack_model_s``
-        (lists per step) and ``deadline_misses``.
+        (lists per step), ``deadline_misses`` and ``missed_steps`` (their indices).
     """
     from qjax.hardware.artifacts import serialise_step
 
     state = plant.reset(key)
     host, loop, dev, nbytes, stack_model = [], [], [], [], []
-    misses = 0
+    missed_steps: list[int] = []
     steps = 0
     t_next = time.perf_counter()
     for _ in range(plant.max_steps):
@@ -261,11 +261,13 @@ def run_episode(*, policy: HybridPolicy, compiler: StepCompiler, backend, plant:
             stack_model.append(result.info["iqm_stack_model_s"])
         if pace_s is not None:
             missed, t_next = _pace(t4, result.device_s, t3 - t2, t_next, pace_s)
-            misses += missed
+            if missed:
+                missed_steps.append(steps - 1)
         if fell:
             break
     return {"score": steps, "host_s": host, "loop_s": loop, "device_s": dev, "bytes": nbytes,
-            "iqm_stack_model_s": stack_model, "deadline_misses": misses}
+            "iqm_stack_model_s": stack_model, "deadline_misses": len(missed_steps),
+            "missed_steps": missed_steps}
 
 
 def _pace(t_done: float, device_s: float, backend_s: float, t_start: float,
@@ -283,11 +285,12 @@ def _pace(t_done: float, device_s: float, backend_s: float, t_start: float,
 
 
 def _sleep_until(t: float) -> None:
+    """Sleep to 1 ms before ``t`` (the OS may wake a sleeper late), then yield until ``t``."""
     while True:
         left = t - time.perf_counter()
         if left <= 0:
             return
-        time.sleep(left if left > 2e-3 else 0)
+        time.sleep(left - 1e-3 if left > 2e-3 else 0)
 
 
 def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration: Calibration,

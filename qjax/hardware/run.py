@@ -297,10 +297,10 @@ def _main(args) -> dict:
         for msg in res["close_errors"]:
             print(f"warning: {msg}", file=sys.stderr)
     rows = report["rows"]
-    table = "\n\n".join(format_table([r for r in rows if r["frequency_hz"] == f],
-                                       rows[0]["max_steps"] if len(args.frequency) == 1
-                                       else max(r["max_steps"] for r in rows))
-                         for f in dict.fromkeys(r["frequency_hz"] for r in rows))
+    table = "\n\n".join(
+        format_table(rs, rs[0]["max_steps"]) for rs in (
+            [r for r in rows if r["frequency_hz"] == f]
+            for f in dict.fromkeys(r["frequency_hz"] for r in rows)))
     if args.realtime:
         table += "\n\n" + format_realtime(rows)
     print(table)

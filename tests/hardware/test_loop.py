@@ -2,6 +2,7 @@
 against the flax module, and a step that dispatches no JAX."""
 
 import dataclasses
+import time
 
 import gymnasium as gym
 import jax
@@ -107,3 +108,33 @@ def test_a_step_dispatches_no_jax():
     assert ep["score"] >= 1 and len(ep["host_s"]) == ep["score"]
     with pytest.raises(Exception, match="[Dd]isallowed"), jax.transfer_guard("disallow"):
         jnp.asarray(np.ones(3)) + 1
+
+
+def _paced(shots, frequency_hz):
+    comp = StepCompiler()
+    be = make_backend("emulator", noise="noiseless", seed=0)
+    prog = comp.program(shots=shots)
+    be.setup(prog)
+    # push right whatever the PQC says: the pole falls within a second of simulated time
+    pol = HybridPolicy(theta=0.0, head=lambda z: np.array([0.0, 1.0]), source={})
+    plant = CartPole.at(frequency_hz)
+    be.execute(comp.compile(np.zeros(3), 0.0))  # warm: first-call costs are not the loop's
+    plant.reset(jax.random.key(0))
+    t0 = time.perf_counter()
+    ep = run_episode(policy=pol, compiler=comp, backend=be, plant=plant,
+                     key=jax.random.key(0), pace_s=1.0 / frequency_hz)
+    return ep, (time.perf_counter() - t0) / ep["score"], prog.device_time_s
+
+
+def test_realtime_paces_at_the_control_period_and_counts_misses():
+    # 8 shots x 399.36 us = 3.2 ms of device time per step, inside a 10 ms period: (almost)
+    # no miss (a loaded shared CPU may delay a step or two), and the episode takes its
+    # score x 10 ms of wall clock
+    ep, per_step, dev = _paced(8, 100.0)
+    assert dev < 0.005 and ep["deadline_misses"] <= max(2, ep["score"] // 10)
+    assert 0.0099 < per_step < 0.0125
+    # 256 shots = 102 ms of device time per step: every 10 ms deadline is missed, and the
+    # loop runs at the device's pace (the emulator waits it out)
+    ep, per_step, dev = _paced(256, 100.0)
+    assert ep["deadline_misses"] == ep["score"]
+    assert dev <= per_step < dev + 0.01
