@@ -218,10 +218,13 @@ def cartpole_step(plant: CartPole, state: np.ndarray, action: int
 # ---------------------------------------------------------------------------- the loop
 def run_episode(*, policy: HybridPolicy, compiler: StepCompiler, backend, plant: CartPole,
                 key, sample_actions: bool = False, rng: np.random.Generator | None = None,
-                pace_s: float | None = None) -> dict:
+                pace_s: float | None = None,
+                readout: Callable[[Any], float] | None = None) -> dict:
     """One episode; returns its score and per-step timings (seconds) and bytes.
 
     Args:
+        readout: ``readout(result) -> z`` in place of ``result.expval`` (restless decoding,
+            :mod:`qjax.hardware.restless`).
         pace_s: real-time mode: each step starts ``pace_s`` after the previous one (the
             control period); a step whose work (host + backend + the device time the
             backend reports, waited out here) overruns it is a deadline miss.
@@ -244,7 +247,7 @@ def run_episode(*, policy: HybridPolicy, compiler: StepCompiler, backend, plant:
         t2 = time.perf_counter()
         result = backend.execute(artifacts)
         t3 = time.perf_counter()
-        logits = policy.head(result.expval)
+        logits = policy.head(result.expval if readout is None else readout(result))
         if sample_actions:
             p = np.exp(logits - logits.max())
             action = int(rng.random() < p[1] / p.sum())
@@ -298,6 +301,7 @@ def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration:
               frequency_hz: float, mode: str, reset_wait_us: float, env_seed: int = 0,
               shot_seed: int = 0, sample_actions: bool = False,
               header_version: str = DEFAULT_HEADER_VERSION, realtime: bool = False,
+              readout: Callable[[str, Any], Callable | None] | None = None,
               on_episode: Callable[[str, int, int, dict], None] | None = None,
               on_row: Callable[[dict], None] | None = None) -> dict:
     """Every backend × shot count: ``episodes`` episodes each (same env seeds throughout).
@@ -312,6 +316,8 @@ def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration:
     Args:
         backends: ``{name: constructor keyword arguments}``, in run order.
         realtime: pace each step at ``1 / frequency_hz`` (:func:`run_episode`'s ``pace_s``).
+        readout: ``readout(backend name, program)`` gives the ``readout`` of
+            :func:`run_episode` for that backend and shot count (``None``: ``expval``).
         on_episode: ``(backend, shots, episode, result)`` after each episode.
         on_row: each row as soon as its shot count is done (a caller writes it at once, so a
             later failure keeps what was measured).
@@ -338,6 +344,7 @@ def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration:
                 if i > 0:
                     backend.setup(programs[shots])
                 rng = np.random.default_rng(shot_seed)
+                decode = readout(name, programs[shots]) if readout is not None else None
                 eps = []
                 t_start = time.perf_counter()
                 for e in range(episodes):
@@ -345,6 +352,7 @@ def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration:
                     eps.append(run_episode(policy=policy, compiler=compiler, backend=backend,
                                            plant=plant, key=jax.random.split(key)[0],
                                            rng=rng, sample_actions=sample_actions,
+                                           readout=decode,
                                            pace_s=1.0 / frequency_hz if realtime else None))
                     if on_episode is not None:
                         on_episode(name, shots, e, eps[-1])

@@ -307,6 +307,7 @@ class ZhinstBackend:
         self._program = program
         self._failed = None
         self._steps = 0
+        self._last_read = 0  # restless decoding: the last recorded outcome
 
     def _connect(self):
         cfg = self.config
@@ -373,6 +374,7 @@ class ZhinstBackend:
         timeout = cfg.run_timeout_s or (5.0 + 2.0 * program.device_time_s)
         transfer_s: dict[str, float] = {}
         self._round_trips = 0
+        ones = record = None
         try:
             for tr in plan:
                 t0 = time.perf_counter()
@@ -386,6 +388,7 @@ class ZhinstBackend:
                                               self._call("getInt", _paths(program, cfg)[
                                                   "ct_status"]))
                     ones = decode_results(bits, program.shots)
+                    record = np.rint(np.asarray(bits, float)).astype(np.uint8)
                 transfer_s[tr.name] = time.perf_counter() - t0
         except ZhinstError as e:
             self._fail(f"step {self._steps} at '{tr.name}': {e}")
@@ -404,7 +407,14 @@ class ZhinstBackend:
             upload_bytes=sum(tr.payload_bytes for tr in plan),
             device_s=program.device_time_s, execute_s=time.perf_counter() - t_start,
             info={"transfer_s": transfer_s, "n_transfers": len(plan),
-                  "round_trips": self._round_trips, "hdawg": cfg.hdawg, "uhfqa": cfg.uhfqa})
+                  "round_trips": self._round_trips, "hdawg": cfg.hdawg, "uhfqa": cfg.uhfqa,
+                  # the single-shot record (averages 1, thresholded) for restless decoding
+                  "record": record, "previous": self._previous(record)})
+
+    def _previous(self, record) -> int:
+        """The last recorded outcome before this step's record (0 after setup)."""
+        prev, self._last_read = self._last_read, int(record[-1])
+        return prev
 
     def _subscriptions(self, program: Program) -> list[str]:
         """The result wave; in the lean plan also the command-table status."""
