@@ -278,9 +278,15 @@ def config_label(report: dict) -> str:
 
 
 def results(reports: list[dict], backend: str = "emulator") -> dict:
-    """One row per (configuration, shot count) from several run reports (their ``rows``)."""
+    """One row per (configuration, shot count) from several run reports (their ``rows``).
+
+    A report that is itself such a result (its rows carry ``config``) passes through.
+    """
     rows = []
     for rep in reports:
+        if rep["rows"] and "config" in rep["rows"][0]:
+            rows += [r for r in rep["rows"] if r["backend"] == backend]
+            continue
         label = config_label(rep)
         for r in rep["rows"]:
             if r["backend"] != backend:
@@ -352,7 +358,8 @@ def main(argv=None) -> dict:
 
     p = argparse.ArgumentParser(prog="python -m qjax.hardware.restless",
                                 description=main.__doc__.split("\n\n")[0])
-    p.add_argument("reports", type=Path, nargs="+", help="hardware_*.json of run")
+    p.add_argument("reports", type=Path, nargs="+",
+                   help="hardware_*.json reports of run (or a results JSON this wrote)")
     p.add_argument("--json", type=Path, help="write the gathered results JSON here")
     p.add_argument("--doc", type=Path, help="markdown file whose generated block to rewrite")
     args = p.parse_args(argv)
@@ -363,7 +370,7 @@ def main(argv=None) -> dict:
         p.exit(2, f"error: {e}\n")
     if not res["rows"]:
         p.exit(2, "error: the reports hold no emulator rows\n")
-    noise = reports[0]["noise"]
+    noise = res["rows"][0]["noise"]
     cal = Calibration.vtt_q5()
     model = model_from_noise(NoiseProfile.from_name(noise), cal.readout_duration_us * 1e-6)
     table = score_table(res)

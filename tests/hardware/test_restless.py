@@ -217,6 +217,7 @@ def test_score_table_and_doc_block_come_from_the_reports(tmp_path):
     text = doc.read_text()
     assert text.startswith("head\n") and text.endswith("tail\n") and "old numbers" not in text
     assert table in text and json.loads((tmp_path / "res.json").read_text()) == res
+    assert R.results([res]) == res  # a stored results JSON renders the same table
     with pytest.raises(SystemExit):
         R.main([str(tmp_path / "missing.json")])
 
