@@ -3,16 +3,19 @@
     python -m experiments.transfer_matrix                      # the paper's set-up
     python -m experiments.transfer_matrix --mitigate           # + readout mitigation maps
     python -m experiments.transfer_matrix --recipe tuned       # agents that solve more often
+    python -m experiments.transfer_matrix --train-backend exact  # trained on exact <Z>
     python -m experiments.transfer_matrix --seeds 2 --episodes 20 --frequencies 50 100 \\
         --shots 128 1024 --eval-episodes 2 --out /tmp/tm      # a tiny run
 
 1. TRAIN (or load): ``--seeds`` hybrid agents per f_train in ``--frequencies``, recipe
-   ``--recipe`` (``paper``: 500 episodes, parameter shift with 4096 noiseless shots, Adam lr
-   0.05). Checkpoints per agent under ``<out>/<recipe>/train/f<f>Hz/``; a rerun with them
-   present does not train again.
+   ``--recipe`` (``paper``: 500 episodes, Adam lr 0.05) on ``--train-backend`` (``shots``:
+   parameter shift with ``--train-shots`` noiseless shots, default 4096; ``exact``: the
+   exact expectation value with autodiff gradients). Checkpoints per agent under
+   ``<run>/train/f<f>Hz/`` with ``<run>`` = ``<out>/<recipe>`` (shots) or
+   ``<out>/<recipe>_exact``; a rerun with them present does not train again.
 2. INFER: every agent at every f_inf and shot count on the ``--noise`` model, no updates,
    ``--eval-episodes`` episodes each, one vmapped batch per f_inf (``qjax.transfer``).
-3. WRITE into ``<out>/<recipe>/<noise>/``: ``transfer.json``, ``durations.csv``,
+3. WRITE into ``<run>/<noise>/``: ``transfer.json``, ``durations.csv``,
    ``table_<mode>_<N>shots.csv``, ``heatmap_<mode>_<N>shots.png``, ``heatmaps_<mode>.png``
    (mode ``unmitigated``; with ``--mitigate`` also ``mitigated`` and ``difference``),
    ``training.json`` and ``training_curves.png``.
@@ -23,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -30,11 +34,14 @@ from pathlib import Path
 import numpy as np
 
 from experiments import _cli
+from qjax import validate
 from qjax.env import PAPER_FREQUENCIES_HZ, frequency_label
 from qjax.quantum.noise import FAKE_ADONIS_QUBITS, NOISE_PRESETS, NoiseProfile
 from qjax.transfer import (
+    MAX_SHOTS,
     PAPER_SHOTS,
     RECIPES,
+    TRAIN_BACKENDS,
     TransferResult,
     check_frequencies,
     check_shot_counts,
@@ -42,6 +49,7 @@ from qjax.transfer import (
     run_transfer,
     train_or_load,
 )
+from qjax.validate import INT32_MAX, SEED_MAX
 
 DEFAULT_FREQUENCIES = [frequency_label(f) for f in PAPER_FREQUENCIES_HZ]
 
@@ -209,6 +217,118 @@ def noise_from_cli(name: str, qubit: str | None) -> tuple[NoiseProfile, dict]:
     return profile, info
 
 
+# ------------------------------------------------------------------ markdown summaries
+
+def train_backend_of(data: dict) -> str:
+    """The training backend a ``transfer.json`` records (``exact`` for ``hybrid_exact``)."""
+    model = data.get("train_config", {}).get("model", "hybrid_ps")
+    return "exact" if model == "hybrid_exact" else "shots"
+
+
+def _md_matrix(cell: dict, rows, cols) -> str:
+    lines = ["| f_train \\ f_inf | " + " | ".join(cols) + " |",
+             "|---|" + "---|" * len(cols)]
+    for r, lab in enumerate(rows):
+        lines.append(f"| **{lab}** | " + " | ".join(
+            _fmt(cell["mean"][r][c], cell["std"][r][c]) for c in range(len(cols))) + " |")
+    return "\n".join(lines)
+
+
+def _md_training(training: dict) -> str:
+    lines = [("| f_train (Hz) | mean return, last 50 episodes | max (10 f) | solved | "
+             "per agent |"), "|---|---|---|---|---|"]
+    for lab, sm in training["summary"].items():
+        per = ", ".join(f"{v:.0f}" for v in sm["per_agent_return_last50"])
+        lines.append(f"| {lab} | {sm['mean_return_last50']:.1f} | {sm['max_return']:.0f} | "
+                     f"{sm['n_solved']}/{len(sm['solved_episode'])} | {per} |")
+    return "\n".join(lines)
+
+
+def _claims(data: dict) -> dict[str, str]:
+    """This run's numbers for the paper's two claims about f_train (unmitigated cells)."""
+    rows = data["labels"]["f_train"]
+    mats = data["matrices"]["unmitigated"]
+    mean = np.mean([np.asarray(m["mean"]) for m in mats.values()], axis=0)  # (F_train, F_inf)
+    full = np.mean([np.asarray(m["full_fraction"]) for m in mats.values()], axis=0)
+    by_mean = np.argsort(-mean.mean(1), kind="stable")
+    by_full = np.argsort(-full.mean(1), kind="stable")
+    out = {
+        "rank_mean": ", ".join(f"{rows[j]} ({mean[j].mean():.2f} s)" for j in by_mean),
+        "rank_full": ", ".join(f"{rows[j]} ({100 * full[j].mean():.0f} %)" for j in by_full),
+    }
+    if "20" in rows:
+        j = rows.index("20")
+        n = sum(int(np.sum(m["n"][j])) for m in mats.values())
+        k = sum(float(np.sum(np.asarray(m["full_fraction"][j]) * np.asarray(m["n"][j])))
+                for m in mats.values())
+        out["full_20"] = f"{round(k)} of {n} ({100 * k / n:.0f} %)"
+    else:
+        out["full_20"] = "not trained at 20 Hz"
+    return out
+
+
+def claims_table(runs: dict[str, dict]) -> str:
+    """The paper's claims about the training frequency beside each run's numbers.
+
+    Args:
+        runs: ``{column title: transfer.json contents}``.
+    """
+    claims = {name: _claims(d) for name, d in runs.items()}
+    names = list(runs)
+    lines = ["| the paper (§4, exact-backend training) | " + " | ".join(names) + " |",
+             "|---|" + "---|" * len(names)]
+    rows = [(("33 Hz-trained agents transfer most reliably: f_train ranked by mean duration "
+             "over every f_inf × shots cell"), "rank_mean"),
+            ("the same, ranked by the fraction of episodes that last the full 10 s",
+             "rank_full"),
+            (("agents trained at 20 Hz give no 10 s episode: 10 s episodes of 20 Hz agents, "
+             "all cells"), "full_20")]
+    for title, key in rows:
+        lines.append(f"| {title} | " + " | ".join(claims[n][key] for n in names) + " |")
+    return "\n".join(lines)
+
+
+def markdown_blocks(data: dict, training: dict) -> dict[str, str]:
+    """The result tables of one run as named markdown blocks.
+
+    Args:
+        data: ``transfer.json`` contents; training: ``training.json`` contents.
+    Returns:
+        ``{"training": ..., "<mode>-<N>": ... per mode and shot count, "claims": ...}``.
+    """
+    rows, cols = data["labels"]["f_train"], data["labels"]["f_inf"]
+    blocks = {"training": _md_training(training)}
+    for mode, per_shots in data["matrices"].items():
+        for n, cell in per_shots.items():
+            blocks[f"{mode}-{n}"] = _md_matrix(cell, rows, cols)
+    blocks["claims"] = claims_table({f"this run ({train_backend_of(data)} training)": data})
+    return blocks
+
+
+def summary_markdown(data: dict, training: dict, figures: list[str]) -> str:
+    """``summary.md`` of a run: its configuration, every table, the figures."""
+    blocks = markdown_blocks(data, training)
+    tc = data["train_config"]
+    backend = train_backend_of(data)
+    pqc = f"{tc['shots']} noiseless shots, parameter shift" if backend == "shots" \
+        else "exact <Z>, autodiff"
+    noise = data["noise"].get("preset", "ideal") + (f" {data['noise']['qubit']}"
+                                                    if data["noise"].get("qubit") else "")
+    n_agents = ", ".join(f"{k} Hz: {v}" for k, v in data["agents_per_f_train"].items())
+    out = [f"# Transfer matrix: recipe {data['recipe']}, {backend} training, {noise}", "",
+           (f"Training: {tc['episodes']} episodes, {pqc}, Adam lr {tc['actor_lr']:g}. Agents "
+           f"per f_train: {n_agents}. Inference: {data['evaluation_episodes_per_agent']} "
+           "episodes per (agent, f_inf, shots), actions "
+           f"{'arg-max' if data.get('greedy') else 'sampled'}. Cells: {data['stat']}."), "",
+           "## Training", "", blocks.pop("training"), "",
+           "## Against the paper", "", blocks.pop("claims"), ""]
+    for key, table in blocks.items():
+        mode, n = key.rsplit("-", 1)
+        out += [f"## {mode}, {n} shots (rows f_train, columns f_inf, Hz)", "", table, ""]
+    out += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    return "\n".join(out)
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m experiments.transfer_matrix",
                                 description=__doc__,
@@ -217,10 +337,14 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="training recipe (default paper; see docs/transfer_matrix.md)")
     p.add_argument("--seeds", type=_cli.seeds, default=list(range(10)),
                    help="agents per f_train: N (seeds 0..N-1) or a comma list (default 10)")
-    p.add_argument("--episodes", type=_cli.positive_int("--episodes"), default=None,
+    p.add_argument("--episodes", type=_cli.positive_int("--episodes", hi=INT32_MAX), default=None,
                    help="training episodes per agent (default: the recipe's, paper 500)")
-    p.add_argument("--train-shots", type=_cli.positive_int("--train-shots"), default=None,
-                   help="shots per circuit during training (default 4096)")
+    p.add_argument("--train-shots", type=_cli.positive_int("--train-shots", hi=MAX_SHOTS),
+                   default=None,
+                   help=f"shots per circuit in training (default 4096, at most {MAX_SHOTS})")
+    p.add_argument("--train-backend", choices=TRAIN_BACKENDS, default="shots",
+                   help="PQC backend in training: shots (parameter shift with --train-shots, "
+                        "the default) or exact (exact <Z>, autodiff)")
     p.add_argument("--frequencies", nargs="+", default=DEFAULT_FREQUENCIES,
                    help="f_train and f_inf in Hz (default 20 25 33 50 100; 33 = 100/3)")
     p.add_argument("--train-frequencies", nargs="+", default=None,
@@ -229,9 +353,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="f_inf only (default: --frequencies)")
     p.add_argument("--shots", nargs="+", default=[str(s) for s in PAPER_SHOTS],
                    help="inference shots per circuit (default 128 256 512 1024)")
-    p.add_argument("--eval-episodes", type=_cli.positive_int("--eval-episodes"), default=10,
+    p.add_argument("--eval-episodes", type=_cli.positive_int("--eval-episodes", hi=INT32_MAX),
+                   default=10,
                    help="evaluation episodes per (agent, f_inf, shots) (default 10)")
-    p.add_argument("--episode-seconds", type=float, default=10.0,
+    p.add_argument("--episode-seconds", type=_cli.positive_float("--episode-seconds"), default=10.0,
                    help="simulated seconds of a full episode, training and inference "
                         "(default 10, the paper's)")
     p.add_argument("--noise", default="fake_adonis",
@@ -244,29 +369,81 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "and write mitigated and difference maps")
     p.add_argument("--greedy", action="store_true",
                    help="arg-max actions at inference (default: sample from the policy)")
-    p.add_argument("--seed", type=int, default=0, help="root seed of the inference keys")
+    p.add_argument("--seed", type=_cli.arg(validate.parse_int, "--seed", lo=0, hi=SEED_MAX), default=0,
+                   help=f"root seed of the inference keys (0 to {SEED_MAX})")
     p.add_argument("--out", type=Path, default=Path("runs/transfer_matrix"),
                    help="output root (default runs/transfer_matrix)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p.parse_args(argv)
 
 
+# ------------------------------------------------------------------ checks of the flags
+# Every limit checked before any training (qjax.validate's helpers; each refusal is one
+# ValueError naming the flag and the limit).
+
+#: Rough device memory of one training step of one agent and of one inference episode lane
+#: (bytes), for the refusal of runs that cannot fit: the estimate errs high.
+_TRAIN_STEP_BYTES = 1024
+_INFER_LANE_BYTES = 4096
+
+
+def _available_memory_bytes() -> int:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def _memory_estimate_bytes(n_seeds: int, episodes: int, f_train, f_inf, n_shots: int,
+                           n_modes: int, eval_episodes: int, episode_seconds: float) -> int:
+    """Rough peak memory of the study: the largest training batch (each agent's returns
+    and its longest episode's steps) or the largest inference batch (its episode lanes)
+    plus the durations of every episode (float64)."""
+    max_steps = max(round(episode_seconds * f) for f in (*f_train, *f_inf))
+    train = n_seeds * (8 * episodes + _TRAIN_STEP_BYTES * max_steps)
+    agents = n_seeds * len(f_train)
+    lanes = agents * n_modes * n_shots * eval_episodes
+    infer = lanes * _INFER_LANE_BYTES + 8 * lanes * len(f_inf)
+    return max(train, infer)
+
+
 def _validate(args):
-    """Every bad input refused before any work (errors list the valid values)."""
-    if not (np.isfinite(args.episode_seconds) and args.episode_seconds > 0):
-        raise ValueError(f"--episode-seconds must be > 0, got {args.episode_seconds}")
+    """Every bad input refused before any work (errors list the valid values or the limit).
+
+    Returns:
+        ``(f_train, f_inf, shots, noise, info, out)``; ``out`` is the checked output root.
+    """
     t_ep = args.episode_seconds
     f_all = check_frequencies(args.frequencies, episode_seconds=t_ep)
     f_train = check_frequencies(args.train_frequencies, what="training frequency",
                                 episode_seconds=t_ep) if args.train_frequencies else f_all
     f_inf = check_frequencies(args.inference_frequencies, what="inference frequency",
                               episode_seconds=t_ep) if args.inference_frequencies else f_all
+    for f in (*f_train, *f_inf):
+        if round(t_ep * f) > INT32_MAX:
+            raise ValueError(f"--episode-seconds {t_ep:g} at {frequency_label(f)} Hz gives "
+                             f"{round(t_ep * f)} steps, above the int32 step counter's "
+                             f"{INT32_MAX}")
+    validate.seed_list(args.seeds, name="--seeds")
     shots = check_shot_counts(args.shots)
     noise, info = noise_from_cli(args.noise, args.qubit)
+    cfg = None
     for f in f_train:  # the recipe's TrainConfig validates episodes / shots too
-        recipe_config(args.recipe, f, episodes=args.episodes, train_shots=args.train_shots,
-                      episode_seconds=t_ep)
-    return f_train, f_inf, shots, noise, info
+        cfg = recipe_config(args.recipe, f, episodes=args.episodes,
+                            train_shots=args.train_shots, episode_seconds=t_ep,
+                            train_backend=args.train_backend)
+    need = _memory_estimate_bytes(len(args.seeds), cfg.episodes, f_train, f_inf, len(shots),
+                                  2 if args.mitigate else 1, args.eval_episodes, t_ep)
+    have = _available_memory_bytes()
+    if need > have:
+        raise ValueError(f"this run needs about {need / 2**30:.1f} GiB of memory, more than "
+                         f"the {have / 2**30:.1f} GiB available: fewer --seeds, "
+                         "--eval-episodes or shot counts")
+    out = validate.writable_dir(args.out, "--out")
+    return f_train, f_inf, shots, noise, info, out
 
 
 def _noise_dirname(info: dict) -> str:
@@ -292,7 +469,7 @@ def _print_tables(result, mode_names):
 
 
 def _plot_training(out: Path, returns: dict, summary: dict, recipe: str,
-                   episode_seconds: float):
+                   episode_seconds: float, backend: str = "shots"):
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -307,7 +484,8 @@ def _plot_training(out: Path, returns: dict, summary: dict, recipe: str,
     ax.set_xlabel("training episode")
     ax.set_ylabel("mean episode duration (s) over seeds")
     ax.set_ylim(0, 1.05 * episode_seconds)
-    ax.set_title(f"training (recipe {recipe!r}, noiseless shots): duration = return / f")
+    pqc = "noiseless shots" if backend == "shots" else "exact <Z>"
+    ax.set_title(f"training (recipe {recipe!r}, {pqc}): duration = return / f")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "training_curves.png", dpi=120)
@@ -317,7 +495,7 @@ def _plot_training(out: Path, returns: dict, summary: dict, recipe: str,
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        f_train, f_inf, shots, noise, info = _validate(args)
+        f_train, f_inf, shots, noise, info, _ = _validate(args)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -326,13 +504,14 @@ def main(argv=None) -> int:
     from qjax.agents import CheckpointError
 
     t_all = time.perf_counter()
-    root = args.out / args.recipe
+    root = args.out / (args.recipe if args.train_backend == "shots"
+                       else f"{args.recipe}_{args.train_backend}")
     progress = not args.no_progress
     try:
         agents, summary, returns = train_or_load(
             args.recipe, f_train, args.seeds, root / "train", episodes=args.episodes,
             train_shots=args.train_shots, episode_seconds=args.episode_seconds,
-            progress=progress, log=(lambda m: print(m, flush=True)) if progress else None)
+            train_backend=args.train_backend, progress=progress, log=(lambda m: print(m, flush=True)) if progress else None)
     except (ValueError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -354,10 +533,10 @@ def main(argv=None) -> int:
     t_inf = time.perf_counter() - t0
     out = root / (_noise_dirname(info) + ("_greedy" if args.greedy else ""))
     cfg = recipe_config(args.recipe, f_train[0], episodes=args.episodes,
-                        train_shots=args.train_shots,
-                        episode_seconds=args.episode_seconds).to_dict()
+                        train_shots=args.train_shots, episode_seconds=args.episode_seconds,
+                        train_backend=args.train_backend).to_dict()
     cfg.pop("frequency_hz")
-    extra = {"recipe": args.recipe, "train_config": cfg, "seeds": args.seeds,
+    extra = {"recipe": args.recipe, "train_backend": args.train_backend, "train_config": cfg, "seeds": args.seeds,
              "greedy": args.greedy, "inference_seed": args.seed,
              "wall_time_s": {"train_or_load": round(t_train, 1), "inference": round(t_inf, 1),
                              "per_f_inf": result.wall_time_s}}
@@ -365,9 +544,15 @@ def main(argv=None) -> int:
     (out / "training.json").write_text(json.dumps(
         {"recipe": args.recipe, "summary": summary,
          "returns": {k: np.round(v, 2).tolist() for k, v in returns.items()}}))
-    _plot_training(out, returns, summary, args.recipe, args.episode_seconds)
+    _plot_training(out, returns, summary, args.recipe, args.episode_seconds,
+                   args.train_backend)
+    training = json.loads((out / "training.json").read_text())
+    figures = [p.name for p in files["png"] if p.name.startswith("heatmaps_")]
+    (out / "summary.md").write_text(summary_markdown(
+        json.loads((out / "transfer.json").read_text()), training,
+        figures + ["training_curves.png"]))
     _print_tables(result, {False: "no mitigation", True: "readout mitigation"})
-    n_files = sum(len(v) for v in files.values()) + 2
+    n_files = sum(len(v) for v in files.values()) + 3
     print(f"\ninference wall time {t_inf:.0f} s; total {time.perf_counter() - t_all:.0f} s; "
           f"wrote {n_files} files to {out}")
     return 0

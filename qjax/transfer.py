@@ -41,14 +41,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qjax import validate
 from qjax.agents.evaluate import evaluate
 from qjax.env import PAPER_FREQUENCIES_HZ, CartPoleParams, frequency_label, paper_frequency
 from qjax.quantum.noise import NoiseProfile
+from qjax.quantum.sampling import MAX_N
 
 __all__ = [
     "MAX_SHOTS",
     "PAPER_SHOTS",
     "RECIPES",
+    "TRAIN_BACKENDS",
     "AgentBatch",
     "TransferResult",
     "check_frequencies",
@@ -68,8 +71,15 @@ PAPER_SHOTS = (128, 256, 512, 1024)
 #: paper leaves open is pinned in :func:`recipe_config`. ``tuned``: lr 0.01, 1000 episodes.
 RECIPES = ("paper", "tuned")
 
-#: Largest shot count per circuit: the batch holds shot counts as uint32.
-MAX_SHOTS = int(np.iinfo(np.uint32).max)
+#: Training backends of the PQC. ``shots``: the paper's main study, N-shot estimates with
+#: parameter-shift gradients (``hybrid_ps``, N = 4096 unless overridden). ``exact``: the
+#: exact expectation value with autodiff gradients (``hybrid_exact``), the backend of the
+#: paper's discussion of which training frequency transfers best.
+TRAIN_BACKENDS = ("shots", "exact")
+
+#: Largest shot count per circuit: the sampler's (:data:`qjax.quantum.sampling.MAX_N`,
+#: exact float32 counts; the batch holds shot counts as uint32).
+MAX_SHOTS = MAX_N
 
 
 def _mhz(f: float) -> int:
@@ -114,17 +124,18 @@ def check_shot_counts(values: Sequence[Any]) -> tuple[int, ...]:
     out = []
     for v in values:
         ok = not isinstance(v, bool)
-        try:
-            n = int(v)
-            ok = ok and n == float(v) and n >= 1
+        try:  # text as the command line gives it: "1024", or "1e3" when integral
+            f = float(v)
+            n = int(v) if isinstance(v, int | np.integer) else int(f)
+            ok = ok and n == f and n >= 1
         except (TypeError, ValueError, OverflowError):
             ok = False
         if not ok:
             raise ValueError(f"shot counts must be positive integers (e.g. the paper's {valid}),"
                              f" got {v!r}")
         if n > MAX_SHOTS:
-            raise ValueError(f"shot count {v!r} is above {MAX_SHOTS} = 2^32 - 1, the largest "
-                             "the sampler's uint32 shot count holds")
+            raise ValueError(f"shot count {v!r} is above {MAX_SHOTS} = 2^24, the largest "
+                             "count the sampler's float32 arithmetic holds exactly")
         out.append(n)
     if len(set(out)) != len(out):
         raise ValueError(f"duplicated shot counts: {values}")
@@ -134,7 +145,8 @@ def check_shot_counts(values: Sequence[Any]) -> tuple[int, ...]:
 # ---------------------------------------------------------------------------- training
 
 def recipe_config(recipe: str, frequency_hz: float, *, episodes: int | None = None,
-                  train_shots: int | None = None, episode_seconds: float = 10.0):
+                  train_shots: int | None = None, episode_seconds: float = 10.0,
+                  train_backend: str = "shots"):
     """The :class:`~qjax.agents.TrainConfig` of a recipe at one training frequency.
 
     * ``paper``: ``hybrid_ps``, 500 episodes, 4096 shots (noiseless), Adam lr 0.05 for both
@@ -150,11 +162,18 @@ def recipe_config(recipe: str, frequency_hz: float, *, episodes: int | None = No
         frequency_hz: training control frequency (Hz).
         episodes, train_shots: override the recipe's episode cap / training shot count.
         episode_seconds: simulated time of a full episode (the paper: 10 s).
+        train_backend: one of :data:`TRAIN_BACKENDS`; ``exact`` trains ``hybrid_exact``
+            with the same hyperparameters (and takes no ``train_shots``).
     """
     from qjax.agents import TrainConfig
 
     if recipe not in RECIPES:
         raise ValueError(f"unknown recipe {recipe!r}; valid recipes: {', '.join(RECIPES)}")
+    if train_backend not in TRAIN_BACKENDS:
+        raise ValueError(f"unknown training backend {train_backend!r}; valid backends: "
+                         f"{', '.join(TRAIN_BACKENDS)}")
+    if train_backend == "exact" and train_shots is not None:
+        raise ValueError("training shots apply to the shots backend only, not to exact")
     # every hyperparameter pinned here, so a change of the trainer's defaults cannot change
     # a recipe (and its checkpoints stay valid)
     base = {"model": "hybrid_ps", "frequency_hz": float(frequency_hz),
@@ -168,6 +187,8 @@ def recipe_config(recipe: str, frequency_hz: float, *, episodes: int | None = No
         kw["episodes"] = episodes
     if train_shots is not None:
         kw["shots"] = train_shots
+    if train_backend == "exact":
+        kw["model"] = "hybrid_exact"
     kw["solve_window"] = min(100, kw["episodes"])
     return TrainConfig(**kw)
 
@@ -221,8 +242,8 @@ def _training_summary(returns: np.ndarray, solved: np.ndarray, max_return: float
 
 def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Sequence[int],
                   root, *, episodes: int | None = None, train_shots: int | None = None,
-                  episode_seconds: float = 10.0, progress: bool = True,
-                  log: Callable[[str], None] | None = None,
+                  episode_seconds: float = 10.0, train_backend: str = "shots",
+                  progress: bool = True, log: Callable[[str], None] | None = None,
                   ) -> tuple[AgentBatch, dict, dict]:
     """Train (or, with checkpoints present, load) one ensemble per training frequency.
 
@@ -238,6 +259,8 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
         every agent was solved and frozen).
 
     Args:
+        recipe, episodes, train_shots, episode_seconds, train_backend: as for
+            :func:`recipe_config`.
         progress: the trainer's progress bar while training.
         log: called with a one-line note before each ensemble that trains (e.g. ``print``).
     """
@@ -248,7 +271,7 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
     summary, all_returns, actor = {}, {}, None
     for f in train_frequencies_hz:
         cfg = recipe_config(recipe, f, episodes=episodes, train_shots=train_shots,
-                            episode_seconds=episode_seconds)
+                            episode_seconds=episode_seconds, train_backend=train_backend)
         run_dir = _run_dir(root, f)
         # resume only an existing run: the trainer writes run.json only for a fresh start
         resume = (run_dir / "run.json").exists()
@@ -256,7 +279,8 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
         t0 = time.perf_counter()
         if log is not None and not complete:
             log(f"training {len(seeds)} agents at f_train = {frequency_label(f)} Hz "
-                  f"({cfg.episodes} episodes, recipe {recipe!r}) -> {run_dir}")
+                f"({cfg.episodes} episodes, recipe {recipe!r}, {train_backend} backend) "
+                f"-> {run_dir}")
         result = train(cfg, seeds, out_dir=run_dir, resume=resume,
                        progress=progress and not complete)
         trained_now = not complete
@@ -474,9 +498,7 @@ def run_transfer(key: jax.Array, agents: AgentBatch, *,
     f_inf = check_frequencies(inference_frequencies_hz, episode_seconds=episode_seconds,
                               what="inference frequency")
     shots = check_shot_counts(shots)
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) \
-            or episodes < 1:
-        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    episodes = validate.positive_int(episodes, "episodes", hi=validate.INT32_MAX)
     if mitigate and noise is None:
         raise ValueError("readout mitigation needs a noise profile")
     modes = (False, True) if mitigate else (False,)

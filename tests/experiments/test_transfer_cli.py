@@ -77,7 +77,6 @@ def test_changed_recipe_in_same_out_is_refused(tiny_out, capsys):
     (["--noise", "ibm_kyiv"], "fake_adonis, vtt_q5, noiseless"),
     (["--qubit", "QB9"], "QB1, QB2, QB3, QB4, QB5"),
     (["--noise", "vtt_q5", "--qubit", "QB1"], "only to fake_adonis"),
-    (["--episode-seconds", "0"], "episode-seconds"),
 ])
 def test_bad_input_refused_before_work(argv, match, tmp_path, capsys):
     assert transfer_matrix.main(argv + ["--out", str(tmp_path / "x")]) == 2
@@ -86,7 +85,8 @@ def test_bad_input_refused_before_work(argv, match, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv", [["--seeds", "0"], ["--eval-episodes", "0"],
-                                  ["--recipe", "fast"], ["--episodes", "-1"]])
+                                  ["--recipe", "fast"], ["--episodes", "-1"],
+                                  ["--episode-seconds", "0"]])
 def test_bad_flags_are_argparse_errors(argv, capsys):
     with pytest.raises(SystemExit) as e:
         transfer_matrix.parse_args(argv)
@@ -143,3 +143,21 @@ def test_bad_noise_and_qubit():
     with pytest.raises(ValueError, match="QB1, QB2, QB3, QB4, QB5"):
         noise_from_cli("fake_adonis", "QB7")
     assert noise_from_cli("fake_adonis", None)[1] == {"preset": "fake_adonis", "qubit": "QB3"}
+
+
+def test_exact_training_backend(tmp_path, capsys):
+    argv = ["--seeds", "1", "--episodes", "2", "--episode-seconds", "1", "--frequencies", "50",
+            "--shots", "128", "--eval-episodes", "1", "--no-progress", "--train-backend",
+            "exact", "--out", str(tmp_path)]
+    assert transfer_matrix.main(argv) == 0
+    d = tmp_path / "paper_exact" / "fake_adonis_QB3"
+    res = json.loads((d / "transfer.json").read_text())
+    assert res["train_backend"] == "exact" and res["train_config"]["model"] == "hybrid_exact"
+    cfg = json.loads((tmp_path / "paper_exact" / "train" / "f50Hz" / "agents" / "seed_0"
+                      / "config.json").read_text())
+    assert cfg["model"] == "hybrid_exact" and cfg["actor_lr"] == 0.05
+    assert "exact training" in (d / "summary.md").read_text()
+    assert not (tmp_path / "paper").exists()
+    assert transfer_matrix.main(argv[:-2] + ["--train-shots", "64", "--out",
+                                             str(tmp_path / "y")]) == 2
+    assert "shots backend only" in capsys.readouterr().err
