@@ -55,6 +55,7 @@ __all__ = [
     "apply_noise",
     "parse_hdawg_seqc",
     "pulse_unitaries",
+    "restless_chain",
     "tree_product",
 ]
 
@@ -178,6 +179,37 @@ def apply_noise(rho: np.ndarray, *, decay1: float, decay2: float, lam: float) ->
     rho[..., 0, 0], rho[..., 1, 1] = r00, r11
     rho[..., 0, 1], rho[..., 1, 0] = r01, np.conj(r01)
     return rho
+
+
+def restless_chain(u_outcome: np.ndarray, u_survive: np.ndarray, *, p0: float, p1: float,
+                   survive: float, start_one: bool) -> tuple[np.ndarray, bool]:
+    """True outcomes of consecutive restless shots from their uniforms.
+
+    Shot ``n`` starts in |1⟩ iff shot ``n − 1``'s outcome was 1 and ``u_survive[n−1] <
+    survive``; its outcome is ``u_outcome[n] < (p1 if it started in |1⟩ else p0)``. Each shot
+    maps the start state to the next one (``f_n(0) = o0_n ∧ sv_n``, ``f_n(1) = o1_n ∧ sv_n``);
+    the prefix compositions of these maps take ``log2(shots)`` vectorised doubling steps,
+    the same result as the shot-by-shot loop.
+
+    Args:
+        u_outcome, u_survive: ``(shots,)`` uniforms in [0, 1).
+        p0, p1: ``P(1 | start |0⟩)``, ``P(1 | start |1⟩)``.
+        survive: probability that an excited qubit is still excited at the next shot.
+        start_one: the first shot starts in |1⟩.
+    Returns:
+        ``(outcomes (shots,) bool, the state the next shot starts in)``.
+    """
+    o0, o1 = u_outcome < p0, u_outcome < p1
+    sv = u_survive < survive
+    g0, g1 = o0 & sv, o1 & sv  # state after shot n, from start state 0 / 1 of shot n ...
+    k = 1
+    while k < len(g0):  # ... then from the start state of shot 0 (prefix composition)
+        g0[k:], g1[k:] = (np.where(g0[:-k], g1[k:], g0[k:]),
+                          np.where(g1[:-k], g1[k:], g0[k:]))
+        k *= 2
+    after = g1 if start_one else g0
+    start = np.concatenate([[bool(start_one)], after[:-1]])
+    return np.where(start, o1, o0), bool(after[-1])
 
 
 class EmulatorBackend:
@@ -325,11 +357,8 @@ class EmulatorBackend:
             gap_ns = (self.info.samples_per_shot * self.dt_s) * 1e9
             survive = math.exp(-gap_ns / self._t1_ns) if math.isfinite(self._t1_ns) else 1.0
             u = self.rng.random((shots, 3))
-            state = self._state_one
-            outcomes = np.empty(shots, dtype=bool)
-            for s in range(shots):
-                outcomes[s] = u[s, 0] < (p1 if state else p0)
-                state = bool(outcomes[s]) and u[s, 1] < survive
+            outcomes, state = restless_chain(u[:, 0], u[:, 1], p0=p0, p1=p1,
+                                             survive=survive, start_one=self._state_one)
             self._state_one = state
             if self._channel is None:
                 read = outcomes

@@ -243,3 +243,20 @@ def test_restless_record_carries_across_steps_with_table_a1_assignment_errors():
         assert p < 0.01 or 0.98 < p < 1.0  # identity or pi, less decoherence in the pulses
     be.setup(comp.program(shots=shots))  # a new program starts from |0>, previous 0
     assert be.execute(comp.compile(np.zeros(3), 0.0)).info["previous"] == 0
+
+
+def test_restless_chain_equals_the_shot_by_shot_loop():
+    from qjax.hardware.emulator import restless_chain
+
+    rng = np.random.default_rng(4)
+    for shots in (1, 2, 3, 7, 64, 1000):
+        for p0, p1, surv in ((0.2, 0.75, 0.95), (0.9, 0.1, 0.5), (0.5, 0.5, 1.0)):
+            for start in (False, True):
+                u = rng.random((shots, 2))
+                want, state = np.empty(shots, bool), start
+                for s in range(shots):
+                    want[s] = u[s, 0] < (p1 if state else p0)
+                    state = bool(want[s]) and u[s, 1] < surv
+                got, end = restless_chain(u[:, 0], u[:, 1], p0=p0, p1=p1, survive=surv,
+                                          start_one=start)
+                assert np.array_equal(got, want) and end == state
