@@ -29,7 +29,7 @@ from experiments import _cli
 from qjax import parallel
 from qjax.agents import CheckpointError, TrainConfig, check_run_dir, train, train_batch
 from qjax.env import paper_frequency
-from qjax.models import MODEL_NAMES
+from qjax.models import ANSATZ_NAMES, MODEL_NAMES
 from qjax.quantum.sampling import MAX_N
 from qjax.validate import INT32_MAX
 
@@ -240,6 +240,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--resume", action="store_true",
                    help="continue from the checkpoints in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--ansatz", choices=ANSATZ_NAMES, default="paper",
+                   help="circuit of the hybrid models (qjax.models.ansatz; default: %(default)s)")
     p.add_argument("--tune", action="store_true",
                    help="run the hyperparameter procedure instead (writes tuning.json)")
     _cli.add_shard_flags(p)
@@ -254,7 +256,9 @@ def make_config(model: str, args: argparse.Namespace, tuned: dict | None = None)
         hp["critic_lr"] = args.critic_lr
     return TrainConfig(model=model, frequency_hz=paper_frequency(args.frequency),
                        episode_seconds=args.episode_seconds, episodes=args.episodes,
-                       shots=args.shots, **hp)
+                       shots=args.shots,
+                       ansatz="paper" if model == "classical" else getattr(args, "ansatz",
+                                                                           "paper"), **hp)
 
 
 # ------------------------------------------------------------------------------ tuning

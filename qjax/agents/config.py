@@ -8,7 +8,7 @@ from typing import Any
 
 from qjax import validate
 from qjax.env import CartPoleParams
-from qjax.models import MODEL_NAMES, PQCConfig, make_models
+from qjax.models import ANSATZ_NAMES, MODEL_NAMES, PQCConfig, make_models
 from qjax.quantum.sampling import MAX_N
 
 __all__ = ["TrainConfig"]
@@ -94,6 +94,8 @@ class TrainConfig:
         noise: optional device-noise profile (``qjax.quantum.noise.NoiseProfile``) for the
             hybrid PQC during training; ``None`` = ideal circuit.
         mitigate: invert the readout confusion of ``noise`` (needs ``noise``).
+        ansatz: the hybrid models' circuit, a name of ``qjax.models.ANSATZ_NAMES``
+            (``"paper"``: the paper's circuit; ``"paper"`` only for the classical model).
     """
 
     model: str
@@ -111,6 +113,7 @@ class TrainConfig:
     solve_window: int = 100
     noise: Any = None
     mitigate: bool = False
+    ansatz: str = "paper"
 
     def __post_init__(self):
         if self.model not in MODEL_NAMES:
@@ -134,6 +137,10 @@ class TrainConfig:
             raise ValueError("mitigate=True needs a noise profile")
         if self.model == "classical" and self.noise is not None:
             raise ValueError("the classical model has no PQC: noise must be None")
+        if self.ansatz not in ANSATZ_NAMES or (self.model == "classical"
+                                               and self.ansatz != "paper"):
+            raise ValueError(f"ansatz {self.ansatz!r}: valid ansätze for {self.model} are "
+                             f"{', '.join(ANSATZ_NAMES if self.model != 'classical' else ['paper'])}")
         _ = self.env_params  # validates frequency and episode length
 
     # ------------------------------------------------------------------ derived
@@ -157,7 +164,7 @@ class TrainConfig:
 
     def make_models(self):
         """``(actor, critic)`` flax modules of this config."""
-        return make_models(self.model, pqc=self.pqc)
+        return make_models(self.model, pqc=self.pqc, ansatz=self.ansatz)
 
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict:

@@ -17,15 +17,19 @@ import jax
 import jax.numpy as jnp
 
 from qjax.env import encode_beta, reduced_state
+from qjax.models.ansatz import Ansatz, make_ansatz
 from qjax.models.pqc import PQCConfig
 from qjax.quantum import estimate_from_prob_one, observed_shot_expval, pqc_expval, prob_one
 
 __all__ = [
     "MODEL_NAMES",
+    "CircuitActor",
+    "CircuitCritic",
     "ClassicalActor",
     "ClassicalCritic",
     "HybridActor",
     "HybridCritic",
+    "ObservableDense",
     "RepeatedDense",
     "TorchDense",
     "make_models",
@@ -160,6 +164,116 @@ class HybridCritic(_HybridBase):
         return self.head(self.expval(obs, key, observed))
 
 
+class ObservableDense(nn.Module):
+    """``TorchDense(features)`` on each of ``n`` circuit outputs repeated ``repeat`` times
+    (fan-in ``n * repeat``), computed as ``z @ kernel.sum(0) + bias`` with kernel
+    ``(repeat, n, features)``: the paper's repeat-into-Dense head for several outputs."""
+
+    features: int
+    repeat: int
+
+    @nn.compact
+    def __call__(self, z: jax.Array) -> jax.Array:
+        n = z.shape[-1]
+        fan_in = n * self.repeat
+        kernel = self.param("kernel", _torch_uniform(fan_in), (self.repeat, n, self.features))
+        bias = self.param("bias", _torch_uniform(fan_in), (self.features,))
+        return jnp.dot(z, jnp.sum(kernel, axis=0)) + bias
+
+
+class _CircuitBase(nn.Module):
+    """Feature map -> an :class:`~qjax.models.ansatz.Ansatz`'s circuit (own ``weights``,
+    U(-pi, pi)) -> ``<Z_i>`` (times trainable observable weights if asked) -> repeat ->
+    Dense ReLU -> Dense(out). ``pqc`` as for the paper's models (no device noise)."""
+
+    ansatz: Ansatz = None
+    pqc: PQCConfig = PQCConfig()
+    hidden: int = 32
+    repeat: int = 32
+    out: int = 1
+
+    def setup(self):
+        c = self.ansatz.circuit
+        self.weights = self.param("weights", _theta_init, (c.n_weights,))
+        if self.ansatz.feature_map == "scaled":
+            self.input_scaling = self.param("input_scaling", nn.initializers.ones,
+                                            (c.n_inputs,))
+        if self.ansatz.observable_weights:
+            self.observable_weights = self.param("observable_weights", nn.initializers.ones,
+                                                 (c.n_qubits,))
+        self.hidden_layer = ObservableDense(self.hidden, self.repeat)
+        self.output_layer = TorchDense(self.out)
+
+    def _inputs(self, obs):
+        s = reduced_state(obs)[..., list(self.ansatz.features)]
+        if self.ansatz.feature_map == "arctan":
+            return jnp.arctan(s)
+        return s * self.input_scaling
+
+    def _read(self, z):
+        return z * self.observable_weights if self.ansatz.observable_weights else z
+
+    def expval(self, obs: jax.Array, key: jax.Array | None = None,
+               observed: jax.Array | None = None) -> jax.Array:
+        """``<Z_i>`` (exact, or an N-shot estimate with parameter-shift gradients),
+        shape ``(..., n_qubits)``, or ``(...)`` for one qubit (as the paper's models);
+        ``observed`` as for the paper's models."""
+        c, x = self.ansatz.circuit, self._inputs(obs)
+        if self.pqc.shots is None:
+            return self._squeeze(c.expval(x, self.weights))
+        if key is None:
+            raise ValueError("a shot-based circuit needs a PRNG key")
+        if observed is not None:
+            z = observed[..., None] if c.n_qubits == 1 else observed
+            return self._squeeze(c.observed_shot_expval(z, key, x, self.weights,
+                                                        self.pqc.shots))
+        return self._squeeze(c.shot_expval(key, x, self.weights, self.pqc.shots))
+
+    def _squeeze(self, z):
+        return z[..., 0] if self.ansatz.circuit.n_qubits == 1 else z
+
+    def measure(self, obs: jax.Array, key: jax.Array,
+                uniforms: jax.Array | None = None) -> jax.Array:
+        """The finite-shot estimate ``expval(obs, key)`` returns (``uniforms`` unused)."""
+        del uniforms
+        if self.pqc.shots is None:
+            raise ValueError("measure needs a finite-shot PQC (pqc.shots)")
+        x = jax.lax.stop_gradient(self._inputs(obs))
+        return self._squeeze(self.ansatz.circuit.shot_expval(key, x, self.weights,
+                                                             self.pqc.shots))
+
+    def _head(self, z: jax.Array) -> jax.Array:
+        z = z[..., None] if self.ansatz.circuit.n_qubits == 1 else z
+        h = nn.relu(self.hidden_layer(self._read(z)))
+        return self.output_layer(h)
+
+
+class CircuitActor(_CircuitBase):
+    """Actor on any :class:`~qjax.models.ansatz.Ansatz`: ``__call__(obs (..., 4), key=None)
+    -> logits (..., 2)``; ``head(z (..., n_qubits))`` as for :class:`HybridActor`."""
+
+    out: int = 2
+
+    def head(self, z: jax.Array) -> jax.Array:
+        return self._head(z)
+
+    def __call__(self, obs, key=None, observed=None):
+        return self._head(self.expval(obs, key, observed))
+
+
+class CircuitCritic(_CircuitBase):
+    """Critic on any :class:`~qjax.models.ansatz.Ansatz`: ``__call__(obs, key=None) ->
+    value (...)``."""
+
+    out: int = 1
+
+    def head(self, z: jax.Array) -> jax.Array:
+        return self._head(z)[..., 0]
+
+    def __call__(self, obs, key=None, observed=None):
+        return self.head(self.expval(obs, key, observed))
+
+
 class _ClassicalBase(nn.Module):
     """MLP on the *raw* reduced state (x_dot, phi, phi_dot): Dense(128) ReLU Dense(256) ReLU
     Dense(out). (The paper's Fig. 4 caption: "the input layer received the raw
@@ -199,7 +313,8 @@ class ClassicalCritic(_ClassicalBase):
         return self._mlp(obs)[..., 0]
 
 
-def make_models(model_name: str, pqc: PQCConfig | None = None):
+def make_models(model_name: str, pqc: PQCConfig | None = None,
+                ansatz: str | Ansatz | None = "paper"):
     """The ``(actor, critic)`` pair of one of :data:`MODEL_NAMES`.
 
     Args:
@@ -209,14 +324,21 @@ def make_models(model_name: str, pqc: PQCConfig | None = None):
             ``pqc.shots is None`` (default ``PQCConfig()``); ``hybrid_ps`` requires
             ``pqc.shots`` (default ``PQCConfig(shots=1024)``). Ignored-is-refused for
             ``classical``: passing a PQC config with shots or noise raises.
+        ansatz: the hybrid models' circuit: ``"paper"`` (or None; the paper's models), a
+            preset name of :data:`qjax.models.ansatz.ANSATZ_NAMES`, or an
+            :class:`~qjax.models.ansatz.Ansatz`.
     Raises:
-        ValueError: unknown model name, or a PQC config that contradicts the model.
+        ValueError: unknown model or ansatz name, or a PQC config that contradicts them.
     """
     if model_name not in MODEL_NAMES:
         raise ValueError(f"unknown model {model_name!r}; valid models: {', '.join(MODEL_NAMES)}")
+    if isinstance(ansatz, str):
+        ansatz = make_ansatz(ansatz)
     if model_name == "classical":
         if pqc is not None and (pqc.shots is not None or pqc.noise is not None):
             raise ValueError("the classical model has no PQC: do not pass shots or noise")
+        if ansatz is not None:
+            raise ValueError("the classical model has no circuit: ansatz must be 'paper'")
         return ClassicalActor(), ClassicalCritic()
     if model_name == "hybrid_exact":
         pqc = PQCConfig() if pqc is None else pqc
@@ -227,4 +349,13 @@ def make_models(model_name: str, pqc: PQCConfig | None = None):
         pqc = PQCConfig(shots=1024) if pqc is None else pqc
         if pqc.shots is None:
             raise ValueError("hybrid_ps needs a finite shot count (pqc.shots)")
-    return HybridActor(pqc=pqc), HybridCritic(pqc=pqc)
+    if ansatz is None:
+        return HybridActor(pqc=pqc), HybridCritic(pqc=pqc)
+    if pqc.noise is not None:
+        raise ValueError(f"ansatz {ansatz.name!r}: the single-qubit noise profile models the "
+                         "paper's circuit only; use DeviceNoise with a Circuit directly")
+    if pqc.shots is not None and ansatz.n_outputs != 1:
+        raise ValueError(f"ansatz {ansatz.name!r} reads {ansatz.n_outputs} outputs: the "
+                         "trainer's finite-shot path keeps one PQC output per step (use "
+                         "hybrid_exact, or a one-qubit ansatz such as reupload)")
+    return CircuitActor(ansatz=ansatz, pqc=pqc), CircuitCritic(ansatz=ansatz, pqc=pqc)

@@ -163,3 +163,23 @@ def to_qiskit(circuit, x, w, measure):
     if measure:
         qc.measure_all()
     return qc
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3))
+def observed(circuit, noise, pairs, shots, z, A, key):
+    """``z`` (an estimate already measured) unchanged; its VJP in ``A`` is
+    :func:`shifted`'s parameter-shift rule on fresh shots from ``key``."""
+    del A, key
+    return z
+
+
+def _observed_fwd(circuit, noise, pairs, shots, z, A, key):
+    return z, (A, key)
+
+
+def _observed_bwd(circuit, noise, pairs, shots, res, g):
+    g_A, _ = _shifted_bwd(circuit, noise, pairs, shots, res, g)
+    return None, g_A, None
+
+
+observed.defvjp(_observed_fwd, _observed_bwd)

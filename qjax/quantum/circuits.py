@@ -244,6 +244,25 @@ class Circuit:
         A, batch = co.angles(self, x, w)
         return co.to_batch(co.shifted(self, noise, pairs, shots, A, key), batch)
 
+    def observed_shot_expval(self, z, key, x, w, shots: int, *, noise=None,
+                             pairs: Sequence[tuple[int, int]] = ()):
+        """``z`` (the outputs of :meth:`shot_expval`, already measured, e.g. while acting)
+        returned unchanged, with :meth:`shot_expval`'s parameter-shift gradient on fresh
+        shots from ``key``; ``z`` carries no gradient."""
+        import jax
+
+        from qjax.quantum import _circuit_ops as co
+
+        pairs = self._pairs(pairs, noise)
+        shots = co.check_shot_count(shots)
+        A, batch = co.angles(self, x, w)
+        n_out = self.n_qubits + len(pairs)
+        z = jax.lax.stop_gradient(z)
+        if z.shape != batch + (n_out,):
+            raise ValueError(f"z has shape {z.shape}, the outputs are {batch + (n_out,)}")
+        flat = z.reshape((-1, n_out)).T
+        return co.to_batch(co.observed(self, noise, pairs, shots, flat, A, key), batch)
+
     # ------------------------------------------------------------------ export
     def to_qiskit(self, x, w, *, measure: bool = True):
         """A bound ``qiskit.QuantumCircuit`` for one input ``x (n_inputs,)`` and ``w``
