@@ -41,7 +41,7 @@ def test_model_reads_the_circuit_on_its_feature_map(name):
 
 
 def test_paper_preset_is_the_paper_model():
-    actor, critic = make_models("hybrid_exact", ansatz="paper")
+    actor, _ = make_models("hybrid_exact", ansatz="paper")
     assert type(actor) is HybridActor and make_ansatz("paper") is None
     assert TrainConfig(model="hybrid_exact").make_models()[0] == actor
 
