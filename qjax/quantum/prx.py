@@ -21,7 +21,8 @@ import math
 
 import numpy as np
 
-__all__ = ["pqc_prx_pulses", "prx_sequence", "prx_sequence_jax", "wrap_angle"]
+__all__ = ["pqc_prx_pulses", "prx_sequence", "prx_sequence_jax", "single_qubit_prx", "su2_to_prx",
+           "wrap_angle"]
 
 HALF_PI = math.pi / 2
 
@@ -120,3 +121,63 @@ def prx_sequence(beta, theta) -> list[tuple[float, float]]:
         raise ValueError(f"angles must be finite, got beta={beta.tolist()}, theta={theta}")
     b1, b2, b3 = (float(v) for v in beta)
     return [(float(a), float(p)) for a, p in pqc_prx_pulses(b1, b2, b3, theta)]
+
+
+def su2_to_prx(w, x, y, z):
+    """A single-qubit rotation as one PRX pulse followed by a virtual Z.
+
+    The unit quaternion ``(w, x, y, z)`` of ``U = w I - i (x X + y Y + z Z)`` (any
+    single-qubit gate, up to a global phase) equals ``Rz(gamma) PRX(angle, phase)`` with
+
+        angle = 2 atan2(hypot(x, y), hypot(w, z)),  gamma = 2 atan2(z, w),
+        phase = atan2(y, x) - gamma / 2,
+
+    since ``Rz(2g) PRX(2a, p) = (cos g cos a, sin a cos(p + g), sin a sin(p + g),
+    sin g cos a)``. ``Rz(gamma)`` comes last in time: a Z measurement cannot see it (on
+    hardware it is a frame change of the next pulse, free). Elementwise on NumPy arrays.
+
+    Returns:
+        ``(angle in [0, pi], phase in (-pi, pi], gamma in (-pi, pi])``, radians.
+    """
+    w, x, y, z = (np.asarray(v, dtype=float) for v in (w, x, y, z))
+    angle = 2.0 * np.arctan2(np.hypot(x, y), np.hypot(w, z))
+    half_gamma = np.arctan2(z, w)
+    phase = wrap_angle(np.arctan2(y, x) - half_gamma)
+    return angle, phase, wrap_angle(2.0 * half_gamma)
+
+
+def single_qubit_prx(circuit, x, w):
+    """Any one-qubit :class:`~qjax.quantum.circuits.Circuit`, bound to inputs ``x``
+    ``(..., n_inputs)`` and weights ``w`` ``(n_weights,)``, merged into one PRX pulse and a
+    virtual Z (float64 NumPy; every consecutive rotation merges because a product of
+    SU(2) elements is one SU(2) element).
+
+    Returns:
+        ``(angle, phase, gamma)``, each of shape ``x.shape[:-1]`` (radians): play
+        ``PRX(angle, phase)``, then ``Rz(gamma)`` (virtual; invisible to a Z measurement).
+    Raises:
+        ValueError: a circuit on more than one qubit, or inputs/weights of the wrong shape.
+    """
+    if circuit.n_qubits != 1:
+        raise ValueError(f"single_qubit_prx takes a one-qubit circuit, got "
+                         f"{circuit.n_qubits} qubits (multi-qubit circuits need CZ pulses)")
+    from qjax.quantum._simulate import FIXED_Q, _qmul
+
+    x = np.asarray(x, dtype=float)
+    w = np.asarray(w, dtype=float).reshape(-1)
+    if x.ndim < 1 or x.shape[-1] != circuit.n_inputs or w.shape != (circuit.n_weights,):
+        raise ValueError(f"inputs (..., {circuit.n_inputs}) and weights "
+                         f"({circuit.n_weights},) expected, got {x.shape} and {w.shape}")
+    q = (np.ones(x.shape[:-1]), 0.0, 0.0, 0.0)
+    for op in circuit.ops:
+        if op.kind == "fixed":
+            g = FIXED_Q[op.gate]
+        else:
+            a = op.angle
+            v = {"const": 0.0, "input": x[..., a.index] if a.source == "input" else 0.0,
+                 "weight": w[a.index] if a.source == "weight" else 0.0}[a.source]
+            half = 0.5 * (a.offset + a.coeff * v)
+            g = [np.cos(half), 0.0, 0.0, 0.0]
+            g[op.axis] = np.sin(half)
+        q = _qmul(tuple(g), q)
+    return su2_to_prx(*(np.broadcast_to(c, x.shape[:-1]) for c in q))

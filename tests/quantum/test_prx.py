@@ -71,3 +71,36 @@ def test_prx_sequence_refuses_bad_input():
         prx_sequence(np.zeros(2), 0.1)
     with pytest.raises(ValueError, match="finite"):
         prx_sequence(np.array([0.0, np.nan, 0.0]), 0.1)
+
+
+def test_single_qubit_circuits_merge_into_one_prx_and_a_virtual_z():
+    from qiskit import QuantumCircuit
+    from qiskit.circuit import ParameterVector
+    from qiskit.quantum_info import Operator
+
+    from qjax.quantum import from_qiskit
+    from qjax.quantum.prx import single_qubit_prx
+
+    rng = np.random.default_rng(5)
+    x, w = ParameterVector("x", 2), ParameterVector("w", 2)
+    for seed in range(8):
+        qc = QuantumCircuit(1)
+        for g in rng.choice(["h", "sx", "s", "sdg", "x", "y", "z", "rx", "ry", "rz", "r", "u"],
+                            10):
+            k = {"rx": 1, "ry": 1, "rz": 1, "r": 2, "u": 3}.get(str(g), 0)
+            args = [float(rng.uniform(1, 2)) * (x if rng.integers(2) else w)[int(
+                rng.integers(2))] + float(rng.uniform(-1, 1)) for _ in range(k)]
+            getattr(qc, str(g))(*args, 0)
+        for p in [*x, *w]:  # every parameter used
+            qc.ry(0.7 * p, 0)
+        c = from_qiskit(qc, x, w)
+        xv, wv = rng.uniform(-3, 3, (4, 2)), rng.uniform(-3, 3, 2)
+        angle, phase, gamma = single_qubit_prx(c, xv, wv)
+        assert angle.shape == (4,) and np.all((angle >= 0) & (angle <= math.pi + 1e-12))
+        for b in range(4):
+            bound = qc.assign_parameters({**dict(zip(x, xv[b])), **dict(zip(w, wv))})
+            merged = QuantumCircuit(1)
+            merged.r(angle[b], phase[b], 0)
+            merged.rz(gamma[b], 0)
+            # equal as unitaries up to a global phase
+            assert Operator(merged).equiv(Operator(bound), atol=1e-9)
