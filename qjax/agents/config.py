@@ -8,7 +8,7 @@ from typing import Any
 
 from qjax import validate
 from qjax.env import CartPoleParams
-from qjax.models import MODEL_NAMES, PQCConfig, make_models
+from qjax.models import ANSATZ_NAMES, MODEL_NAMES, PQCConfig, make_models
 from qjax.quantum.sampling import MAX_N
 
 __all__ = ["TrainConfig"]
@@ -101,6 +101,8 @@ class TrainConfig:
             (``optax.clip_by_global_norm``); ``None`` (default) = no clipping.
         entropy_coef: weight β of the entropy bonus, ``L_actor - β mean_k H(π(.|s_k))``;
             0 (default) = none.
+        ansatz: the hybrid models' circuit, a name of ``qjax.models.ANSATZ_NAMES``
+            (``"paper"``: the paper's circuit; ``"paper"`` only for the classical model).
     """
 
     model: str
@@ -121,6 +123,7 @@ class TrainConfig:
     block_steps: int = 50
     max_grad_norm: float | None = None
     entropy_coef: float = 0.0
+    ansatz: str = "paper"
 
     def __post_init__(self):
         if self.model not in MODEL_NAMES:
@@ -149,6 +152,10 @@ class TrainConfig:
             raise ValueError("mitigate=True needs a noise profile")
         if self.model == "classical" and self.noise is not None:
             raise ValueError("the classical model has no PQC: noise must be None")
+        if self.ansatz not in ANSATZ_NAMES or (self.model == "classical"
+                                               and self.ansatz != "paper"):
+            raise ValueError(f"ansatz {self.ansatz!r}: valid ansätze for {self.model} are "
+                             f"{', '.join(ANSATZ_NAMES if self.model != 'classical' else ['paper'])}")
         # validates frequency and episode length; the step counter is int32
         validate.integer(self.env_params.max_steps,
                          "steps per episode (round(episode_seconds * frequency_hz))", lo=1,
@@ -175,7 +182,7 @@ class TrainConfig:
 
     def make_models(self):
         """``(actor, critic)`` flax modules of this config."""
-        return make_models(self.model, pqc=self.pqc)
+        return make_models(self.model, pqc=self.pqc, ansatz=self.ansatz)
 
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict:
