@@ -18,7 +18,7 @@ written as the paper writes it (33) means the simulated 100/3 Hz.
 from __future__ import annotations
 
 import functools
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -80,7 +80,7 @@ class CartPoleEnv(gymnasium.Env):
         **params: other :class:`qjax.env.CartPoleParams` fields (Python floats).
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, frequency_hz: float = 50.0, episode_seconds: float = 10.0,
                  render_mode: str | None = None, **params):
@@ -120,7 +120,7 @@ class CartPoleVectorEnv(VectorEnv):
         frequency_hz, episode_seconds, **params: as :class:`CartPoleEnv`.
     """
 
-    metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, frequency_hz: float = 50.0,
                  episode_seconds: float = 10.0, render_mode: str | None = None, **params):
