@@ -1,0 +1,1 @@
+"""Adapters that hand qjax's networks to other libraries' training loops."""
