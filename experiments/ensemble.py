@@ -31,7 +31,7 @@ from qjax import parallel, validate
 from qjax.agents import CheckpointError, TrainConfig, check_run_dir, train, train_batch
 from qjax.agents.checkpoint import CheckpointWarning, discard_run, run_status
 from qjax.env import paper_frequency
-from qjax.models import MODEL_NAMES
+from qjax.models import ANSATZ_NAMES, MODEL_NAMES
 from qjax.quantum.sampling import MAX_N
 from qjax.validate import INT32_MAX
 
@@ -252,6 +252,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--overwrite", action="store_true",
                    help="discard the checkpoints of a run already in --out and start over")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--ansatz", choices=ANSATZ_NAMES, default="paper",
+                   help="circuit of the hybrid models (qjax.models.ansatz; default: %(default)s)")
     p.add_argument("--tune", action="store_true",
                    help="run the hyperparameter procedure instead (writes tuning.json; takes "
                         "only --frequency, --chunk, --out, --no-progress)")
@@ -280,7 +282,9 @@ def make_config(model: str, args: argparse.Namespace, tuned: dict | None = None)
         hp["critic_lr"] = args.critic_lr
     return TrainConfig(model=model, frequency_hz=paper_frequency(args.frequency),
                        episode_seconds=args.episode_seconds, episodes=args.episodes,
-                       shots=args.shots, **hp)
+                       shots=args.shots,
+                       ansatz="paper" if model == "classical" else getattr(args, "ansatz",
+                                                                           "paper"), **hp)
 
 
 # ------------------------------------------------------------------------------ tuning

@@ -20,9 +20,18 @@ which amplitudes, which phase — on the uploaded I/Q samples and integrates the
 
 Without ``restless`` every shot starts in |0⟩ (the reset wait is assumed long enough), so one
 density-matrix propagation per step gives the exact P(1) and the counts are a binomial draw.
-With ``restless=True`` each shot starts from the previous shot's projected outcome, relaxed
-by T1 over the readout window + reset wait (and across steps); shots are then sampled one
-after another from the two precomputed final states (from |0⟩, from |1⟩).
+With ``restless=True`` the qubit's state carries from shot to shot, from step to step and from
+episode to episode (until the next ``setup``): each shot starts in the previous shot's
+projected (true) outcome, an excited qubit relaxing to |0⟩ with probability
+``1 − exp(−gap/T1)`` over the gap (readout window + reset wait, the same gap across a step
+boundary: the shot stream is modelled as continuous); shots are sampled one after another
+from the two precomputed final states (from |0⟩, from |1⟩), and each true outcome is then
+recorded through the profile's assignment errors (the measurement projects on the true
+state; the recorded bit is the discriminator's). ``ExecResult.info["record"]`` is the
+step's recorded outcomes in shot order (``uint8``, as the UHFQA's single-shot result vector)
+and ``info["previous"]`` the last recorded outcome before the step (0 after ``setup``), what
+:mod:`qjax.hardware.restless` decodes. With a finite reset wait this is also the physics of
+the reset-wait sweep (:mod:`qjax.hardware.reset_sweep`).
 
 It never calls ``expval`` or the analytic model: the tests compare it with them.
 """
@@ -46,6 +55,7 @@ __all__ = [
     "apply_noise",
     "parse_hdawg_seqc",
     "pulse_unitaries",
+    "restless_chain",
     "tree_product",
 ]
 
@@ -171,6 +181,37 @@ def apply_noise(rho: np.ndarray, *, decay1: float, decay2: float, lam: float) ->
     return rho
 
 
+def restless_chain(u_outcome: np.ndarray, u_survive: np.ndarray, *, p0: float, p1: float,
+                   survive: float, start_one: bool) -> tuple[np.ndarray, bool]:
+    """True outcomes of consecutive restless shots from their uniforms.
+
+    Shot ``n`` starts in |1⟩ iff shot ``n − 1``'s outcome was 1 and ``u_survive[n−1] <
+    survive``; its outcome is ``u_outcome[n] < (p1 if it started in |1⟩ else p0)``. Each shot
+    maps the start state to the next one (``f_n(0) = o0_n ∧ sv_n``, ``f_n(1) = o1_n ∧ sv_n``);
+    the prefix compositions of these maps take ``log2(shots)`` vectorised doubling steps,
+    the same result as the shot-by-shot loop.
+
+    Args:
+        u_outcome, u_survive: ``(shots,)`` uniforms in [0, 1).
+        p0, p1: ``P(1 | start |0⟩)``, ``P(1 | start |1⟩)``.
+        survive: probability that an excited qubit is still excited at the next shot.
+        start_one: the first shot starts in |1⟩.
+    Returns:
+        ``(outcomes (shots,) bool, the state the next shot starts in)``.
+    """
+    o0, o1 = u_outcome < p0, u_outcome < p1
+    sv = u_survive < survive
+    g0, g1 = o0 & sv, o1 & sv  # state after shot n, from start state 0 / 1 of shot n ...
+    k = 1
+    while k < len(g0):  # ... then from the start state of shot 0 (prefix composition)
+        g0[k:], g1[k:] = (np.where(g0[:-k], g1[k:], g0[k:]),
+                          np.where(g1[:-k], g1[k:], g0[k:]))
+        k *= 2
+    after = g1 if start_one else g0
+    start = np.concatenate([[bool(start_one)], after[:-1]])
+    return np.where(start, o1, o0), bool(after[-1])
+
+
 class EmulatorBackend:
     """The emulated QPU backend (``name = "emulator"``).
 
@@ -182,7 +223,9 @@ class EmulatorBackend:
         anharmonicity_hz: α/2π of the transmon (``levels=3``), default −200 MHz.
         detuning_hz: qubit − drive frequency, default 0 (resonant drive).
         rabi_scale: true Rabi rate / calibrated one (1: A_π is right).
-        restless: each shot starts from the previous outcome instead of |0⟩.
+        restless: each shot starts from the previous shot's true outcome (relaxed by T1 over
+            the gap) instead of |0⟩; ``execute`` then returns the per-shot record
+            (``info["record"]``, ``info["previous"]``, ``info["survival"]``).
         model_modulation: CT phases act (the HDAWG's digital modulation on); ``False``
             ignores phase fields, as the instrument would without modulation.
         phase1_offset_deg: sine-generator 1 phase relative to 0 that the IQ mixer expects.
@@ -213,6 +256,7 @@ class EmulatorBackend:
         self.phase1_offset_deg = float(phase1_offset_deg)
         self.program: Program | None = None
         self._state_one = False  # restless: the qubit's state after the last shot
+        self._last_read = 0  # restless: the last recorded outcome
 
     # ------------------------------------------------------------------------------------------
     def setup(self, program: Program) -> None:
@@ -249,6 +293,7 @@ class EmulatorBackend:
             self._e0 = float(np.asarray(n.p1_given_0))
             self._e1 = float(np.asarray(n.p0_given_1))
         self._state_one = False
+        self._last_read = 0
         self.rng = np.random.default_rng(self.seed)
 
     def _envelopes(self, step: StepArtifacts) -> np.ndarray:
@@ -312,11 +357,8 @@ class EmulatorBackend:
             gap_ns = (self.info.samples_per_shot * self.dt_s) * 1e9
             survive = math.exp(-gap_ns / self._t1_ns) if math.isfinite(self._t1_ns) else 1.0
             u = self.rng.random((shots, 3))
-            state = self._state_one
-            outcomes = np.empty(shots, dtype=bool)
-            for s in range(shots):
-                outcomes[s] = u[s, 0] < (p1 if state else p0)
-                state = bool(outcomes[s]) and u[s, 1] < survive
+            outcomes, state = restless_chain(u[:, 0], u[:, 1], p0=p0, p1=p1,
+                                             survive=survive, start_one=self._state_one)
             self._state_one = state
             if self._channel is None:
                 read = outcomes
@@ -324,7 +366,9 @@ class EmulatorBackend:
                 read = np.where(outcomes, u[:, 2] >= self._e1, u[:, 2] < self._e0)
             ones = int(read.sum())
             p_read = float("nan")
-            info["p_one_from_one"] = p1
+            info.update(p_one_from_one=p1, survival=survive, previous=self._last_read,
+                        record=read.astype(np.uint8))
+            self._last_read = int(read[-1])
         info.update(p_one_true=p0, p_one_read=p_read)
         samples = shots * (sum(program.waveform_length for _ in program.sequence)
                            + self.info.samples_per_shot)
