@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qjax.quantum import circuit, expval, sincos
+from qjax.quantum import circuit, expval
+from qjax.quantum.circuit import sincos
 from qjax.quantum.sampling import MAX_N, binomial
 
 
