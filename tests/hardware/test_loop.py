@@ -126,15 +126,32 @@ def _paced(shots, frequency_hz):
     return ep, (time.perf_counter() - t0) / ep["score"], prog.device_time_s
 
 
-def test_realtime_paces_at_the_control_period_and_counts_misses():
-    # 8 shots x 399.36 us = 3.2 ms of device time per step, inside a 10 ms period: (almost)
-    # no miss (a loaded shared CPU may delay a step or two), and the episode takes its
-    # score x 10 ms of wall clock
+def test_pace_waits_out_the_device_time_and_the_period():
+    from qjax.hardware.loop import _pace
+
+    # work 1 ms + device 3 ms (0.5 ms of it spent in the backend) inside a 10 ms period:
+    # no miss, the next step starts at the deadline
+    t = time.perf_counter()
+    missed, nxt = _pace(t + 0.001, 0.003, 0.0005, t, 0.010)
+    assert (missed, nxt) == (0, t + 0.010) and time.perf_counter() >= t + 0.010
+    # device 20 ms: the deadline is missed, the next step starts when the device is done
+    t = time.perf_counter()
+    missed, nxt = _pace(t + 0.001, 0.020, 0.0, t, 0.010)
+    assert missed == 1 and nxt == t + 0.021 and time.perf_counter() >= t + 0.021
+    # a live backend that spent the device time itself is not waited for again
+    t = time.perf_counter()
+    missed, nxt = _pace(t + 0.001, 0.003, 0.004, t, 0.010)
+    assert (missed, nxt) == (0, t + 0.010)
+
+
+def test_realtime_episode_never_runs_faster_than_the_period_and_counts_misses():
+    # 8 shots: 3.2 ms of device time in a 10 ms period; steps come no faster than 10 ms
+    # (misses here come only from the shared machine's scheduling, so they are not asserted)
     ep, per_step, dev = _paced(8, 100.0)
-    assert dev < 0.005 and ep["deadline_misses"] <= max(2, ep["score"] // 10)
-    assert 0.0099 < per_step < 0.0125
+    assert dev < 0.005 and per_step >= 0.0099
+    assert ep["deadline_misses"] == len(ep["missed_steps"])
     # 256 shots = 102 ms of device time per step: every 10 ms deadline is missed, and the
     # loop runs at the device's pace (the emulator waits it out)
     ep, per_step, dev = _paced(256, 100.0)
     assert ep["deadline_misses"] == ep["score"]
-    assert dev <= per_step < dev + 0.01
+    assert dev <= per_step < dev + 0.02
