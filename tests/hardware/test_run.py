@@ -283,3 +283,19 @@ def test_bare_command_trains_caches_and_balances_at_1024_shots(tmp_path, monkeyp
     again = main(["--shots", "1024", "--episodes", "1", "--out", str(tmp_path / "out2"),
                   "--quiet"])
     assert again["agent"].get("cached") is True
+
+
+def test_realtime_table_reports_the_highest_frequency_that_balances_in_time():
+    from qjax.hardware.cli.run_report import format_realtime
+
+    def row(shots, f, scores, misses):
+        steps = round(10 * f)
+        return {"backend": "emulator", "shots": shots, "frequency_hz": f, "max_steps": steps,
+                "score_mean": float(np.mean(scores)), "score_std": float(np.std(scores)),
+                "deadline_misses": misses, "steps": sum(scores)}
+
+    rows = [row(128, 20.0, [200, 200], [0, 0]), row(128, 50.0, [500, 480], [0, 4]),
+            row(128, 100.0, [1000, 1000], [0, 300]),  # balances, but late: not in time
+            row(1024, 50.0, [100, 80], [0, 0])]  # in time, but falls
+    text = format_realtime(rows)
+    assert text.splitlines()[-1].endswith("emulator 128 shots: 50 Hz; emulator 1024 shots: none")

@@ -122,27 +122,32 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 
 
 BALANCE_FRACTION = 0.95  # "balances": mean score >= 95 % of the episode's steps
+MAX_MISS_FRACTION = 0.01  # "in time": at most 1 % of the steps missed their deadline
 
 
 def format_realtime(rows: list[dict]) -> str:
     """Real-time mode: score and deadline misses per backend, shot count and control
-    frequency, and the highest frequency at which the agent still balances."""
+    frequency, and the highest frequency at which the agent still balances in time."""
     head = (f"{'backend':>9} {'shots':>5} {'f Hz':>6} | {'score':>15} {'of':>5} | "
-            f"{'misses/episode':>14} | {'balances':>8}")
-    lines = [("Real time: each step paced at 1/f, the emulator's device time waited out; "
-             f"balances = mean score >= {BALANCE_FRACTION:.0%} of the episode's steps"),
+            f"{'misses/episode':>14} {'miss %':>6} | {'balances':>8} {'in time':>7}")
+    lines = [(f"Real time: each step paced at 1/f, the emulator's device time waited out; "
+              f"balances = mean score >= {BALANCE_FRACTION:.0%} of the episode's steps; in "
+              f"time = at most {MAX_MISS_FRACTION:.0%} of the steps missed their deadline"),
              head, "-" * len(head)]
     best: dict = {}
     for r in sorted(rows, key=lambda r: (r["backend"], r["shots"], r["frequency_hz"])):
         ok = r["score_mean"] >= BALANCE_FRACTION * r["max_steps"]
         misses = sum(r["deadline_misses"]) / max(len(r["deadline_misses"]), 1)
+        frac = sum(r["deadline_misses"]) / max(r["steps"], 1)
+        in_time = frac <= MAX_MISS_FRACTION
         lines.append(f"{r['backend']:>9} {r['shots']:>5} {r['frequency_hz']:>6g} | "
                      f"{r['score_mean']:>7.1f} ± {r['score_std']:>5.1f} {r['max_steps']:>5} | "
-                     f"{misses:>14.1f} | {'yes' if ok else 'no':>8}")
+                     f"{misses:>14.1f} {100 * frac:>6.1f} | {'yes' if ok else 'no':>8} "
+                     f"{'yes' if in_time else 'no':>7}")
         key = (r["backend"], r["shots"])
         best.setdefault(key, None)
-        if ok and (best[key] is None or r["frequency_hz"] > best[key]):
+        if ok and in_time and (best[key] is None or r["frequency_hz"] > best[key]):
             best[key] = r["frequency_hz"]
-    lines.append("highest control frequency that still balances: " + "; ".join(
+    lines.append("highest control frequency at which the agent balances in time: " + "; ".join(
         f"{b} {s} shots: {'none' if f is None else f'{f:g} Hz'}" for (b, s), f in best.items()))
     return "\n".join(lines)
