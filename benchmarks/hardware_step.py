@@ -38,13 +38,13 @@ def _head():
     import jax
     import jax.numpy as jnp
 
-    from qjax.hardware.run import _make_head
+    from qjax.hardware.loop import numpy_head, policy_theta
     from qjax.models import make_models
 
     actor, _ = make_models("hybrid_exact")
     variables = actor.init(jax.random.key(0), jnp.zeros((4,)))
     variables = jax.tree.map(np.asarray, variables)
-    return _make_head(actor, variables), float(variables["params"]["theta"])
+    return numpy_head(actor, variables), policy_theta(actor, variables)
 
 
 def _per_step(fn, items, repeats: int) -> float:
