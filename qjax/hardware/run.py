@@ -333,19 +333,27 @@ def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration:
     return {"rows": rows, "policy": policy}
 
 
+def _restless_model(args, cal: Calibration, reset_wait_us: float):
+    """The decoder's model (T1 and readout errors of ``--noise``, gap = readout + wait);
+    raises ``ValueError`` where ``--restless-decode mitigate`` cannot apply."""
+    from qjax.hardware import restless
+    from qjax.quantum.noise import NoiseProfile
+
+    gap_s = (cal.readout_duration_us + reset_wait_us) * 1e-6
+    model = restless.model_from_noise(NoiseProfile.from_name(args.noise), gap_s)
+    if getattr(args, "restless_decode", None) == "mitigate":
+        restless.check_mitigation(model)
+    return model
+
+
 def _restless_readout(args, program) -> Callable | None:
     """``--restless``: ⟨Z⟩ from the emulator's per-shot record, by ``--restless-decode``."""
     if not getattr(args, "restless", False):
         return None
     from qjax.hardware import restless
-    from qjax.quantum.noise import NoiseProfile
 
-    cal = program.calibration
-    gap_s = (cal.readout_duration_us + program.reset_wait_us) * 1e-6
-    model = restless.model_from_noise(NoiseProfile.from_name(args.noise), gap_s)
+    model = _restless_model(args, program.calibration, program.reset_wait_us)
     mode = getattr(args, "restless_decode", None) or "xor"
-    if mode == "mitigate":
-        restless.check_mitigation(model)
     return lambda res: restless.step_expval(res.info["record"], res.info["previous"], mode,
                                             model)
 
@@ -622,6 +630,8 @@ def _main(args) -> dict:
               f"{auto['tolerance']:g} of the saturated {auto['saturated_fidelity']:.4f}, "
               f"{auto['shots_per_point']} shots per wait, emulator, noise {args.noise})",
               file=sys.stderr)
+    if args.restless:
+        _restless_model(args, cal, args.reset_wait_us)  # refuse before any work
     if args.dry_run:
         comp = StepCompiler(cal, mode=args.mode, header_version=args.header_version)
         program = comp.program(shots=args.shots[0], reset_wait_us=args.reset_wait_us)
