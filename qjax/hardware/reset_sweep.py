@@ -227,6 +227,7 @@ def main(argv=None) -> dict:
     import json
     from pathlib import Path
 
+    from qjax.hardware.calibration import RESET_WAIT_DEFAULT_US, RESET_WAIT_OPTIMISED_US
     from qjax.quantum.noise import NoiseProfile
 
     p = argparse.ArgumentParser(prog="python -m qjax.hardware.reset_sweep",
@@ -259,7 +260,8 @@ def main(argv=None) -> dict:
               "readout_p0_given_1": float(np.asarray(noise.p0_given_1)),
               "thermal_population": 0.0, "shots_per_point": args.shots,
               "tolerance": args.tolerance, "saturated_fidelity": f_sat,
-              "chosen_reset_wait_us": choice, "paper_default_us": 398.0, "paper_chosen_us": 220.0,
+              "chosen_reset_wait_us": choice, "paper_default_us": RESET_WAIT_DEFAULT_US,
+              "paper_chosen_us": RESET_WAIT_OPTIMISED_US,
               "points": [p._asdict() for p in pts]}
     (args.out / "reset_sweep.json").write_text(json.dumps(report, indent=2))
     cols = SweepPoint._fields
@@ -271,7 +273,8 @@ def main(argv=None) -> dict:
           f"{report['t1_us']:g} µs, P(1|0) {report['readout_p1_given_0']:g}, P(0|1) "
           f"{report['readout_p0_given_1']:g}; no thermal population)")
     print(f"saturated fidelity {100 * f_sat:.2f} %; shortest wait within {args.tolerance:g}: "
-          f"{choice:g} µs (paper: 398 µs default, 220 µs chosen)")
+          f"{choice:g} µs (paper: {RESET_WAIT_DEFAULT_US:g} µs default, "
+          f"{RESET_WAIT_OPTIMISED_US:g} µs chosen)")
     for f in ("json", "csv", "png"):
         print(args.out / f"reset_sweep.{f}")
     return report
