@@ -76,6 +76,8 @@ class Program:
         waveform_length: samples per waveform slot (288 for 120 ns at 2.4 GSa/s).
         n_waveform_slots: number of ``assignWaveIndex`` slots the HDAWG program declares.
         ct_header_version: the command-table header version the tables carry.
+        ct_validated_by: what checked the program's tables when it was made, in words
+            (:func:`qjax.hardware.command_table.validate`'s answer).
     """
 
     shots: int
@@ -89,6 +91,7 @@ class Program:
     waveform_length: int = 288
     n_waveform_slots: int = 3
     ct_header_version: str = "0.2"
+    ct_validated_by: str = ""
 
     @property
     def shot_time_s(self) -> float:
@@ -194,7 +197,21 @@ BACKENDS: dict[str, tuple[str, str, str | None]] = {
 
 
 def register_backend(name: str, module: str, cls: str, extra: str | None = None) -> None:
-    """Add (or replace) a backend in the registry, loaded lazily by :func:`make_backend`."""
+    """Add (or replace) a backend in the registry, loaded lazily by :func:`make_backend`.
+
+    A Python-level registration (code naming code): ``module`` must be a dotted module name
+    and ``cls`` a class name; nothing is imported until :func:`make_backend` asks for it, and
+    the commands only ever pass names that are already keys of :data:`BACKENDS`.
+
+    Raises:
+        ValueError: a name that is not an identifier (dotted for ``module``).
+    """
+    if not (isinstance(name, str) and name.isidentifier()):
+        raise ValueError(f"backend name must be an identifier, got {name!r}")
+    if not (isinstance(module, str) and all(p.isidentifier() for p in module.split("."))):
+        raise ValueError(f"backend module must be a dotted module name, got {module!r}")
+    if not (isinstance(cls, str) and cls.isidentifier()):
+        raise ValueError(f"backend class must be an identifier, got {cls!r}")
     BACKENDS[name] = (module, cls, extra)
 
 
