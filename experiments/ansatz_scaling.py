@@ -105,10 +105,11 @@ def write(rows, out: Path, episodes: int) -> None:
     for i, r in enumerate(rows):
         se = np.asarray(r["solved_episode"], float)
         y = np.where(se > 0, se, episodes)
-        ax.scatter(np.full(y.shape, i) + np.linspace(-0.15, 0.15, y.size), y, s=8,
+        ax.scatter(np.full(y.shape, i) + (np.linspace(-0.15, 0.15, y.size) if y.size > 1 else 0.0), y, s=8,
                    c=np.where(se > 0, "C0", "C3"))
     ax.set_xticks(range(len(rows)), [f"{r['ansatz']}\n{r['model'].split('_')[1]}"
                                      for r in rows], fontsize=8)
+    ax.set_xlim(-0.5, len(rows) - 0.5)
     ax.set_ylabel("episodes to solve (red: unsolved at cap)")
     fig.tight_layout()
     fig.savefig(out / "episodes_to_solve.png", dpi=120)
