@@ -29,6 +29,8 @@ import shutil
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from experiments.transfer_matrix import claims_table, markdown_blocks, train_backend_of
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,9 +75,11 @@ def transfer_blocks(run_dirs: list[Path], figures_dir: Path) -> dict[str, str]:
         key = f"{data['recipe']}-{train_backend_of(data)}"
         if key in claims:
             raise ValueError(f"two --transfer runs are both {key}: {d}")
-        for name, table in markdown_blocks(data, training).items():
+        durations = np.load(d / "durations.npz")
+        for name, table in markdown_blocks(data, training, durations).items():
             blocks[f"transfer/{key}/{name}"] = table
-        claims[f"{train_backend_of(data)} training ({data['recipe']} recipe)"] = data
+        claims[f"{train_backend_of(data)} training ({data['recipe']} recipe)"] = (
+            data, training, durations)
         dest = figures_dir / "transfer_matrix" / key
         dest.mkdir(parents=True, exist_ok=True)
         for png in sorted(d.glob("heatmaps_*.png")) + [d / "training_curves.png"]:
@@ -113,7 +117,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         for d in args.transfer:
-            for name in ("transfer.json", "training.json", "training_curves.png"):
+            for name in ("transfer.json", "training.json", "durations.npz",
+                         "training_curves.png"):
                 if not (d / name).is_file():
                     raise ValueError(f"{d} holds no {name}: not a transfer-matrix output dir")
         if args.ensemble is not None:

@@ -35,7 +35,7 @@ import numpy as np
 
 from experiments import _cli
 from qjax import validate
-from qjax.env import PAPER_FREQUENCIES_HZ, frequency_label
+from qjax.env import PAPER_FREQUENCIES_HZ, frequency_label, paper_frequency
 from qjax.quantum.noise import FAKE_ADONIS_QUBITS, NOISE_PRESETS, NoiseProfile
 from qjax.transfer import (
     MAX_SHOTS,
@@ -244,7 +244,23 @@ def _md_training(training: dict) -> str:
     return "\n".join(lines)
 
 
-def _claims(data: dict) -> dict[str, str]:
+def _learned_rank(training: dict, durations) -> str:
+    """f_train ranked by the mean duration of the agents that learned (last-50 training
+    return >= half the maximum), unmitigated, over every cell; with their count."""
+    d, ft = np.asarray(durations["durations_s"]), np.asarray(durations["train_frequency_hz"])
+    mode = list(np.asarray(durations["mitigate_modes"])).index(False)
+    found = []
+    for lab, sm in training["summary"].items():
+        f = paper_frequency(lab)
+        rows = d[np.isclose(ft, f), :, mode]  # (agents of this f_train, F, S, E)
+        ok = np.asarray(sm["per_agent_return_last50"]) >= 0.5 * sm["max_return"]
+        if ok.any():
+            found.append((float(rows[ok].mean()), lab, int(ok.sum()), len(ok)))
+    found.sort(key=lambda x: -x[0])
+    return ", ".join(f"{lab} ({m:.2f} s, {k}/{n} agents)" for m, lab, k, n in found) or "none"
+
+
+def _claims(data: dict, training: dict | None = None, durations=None) -> dict[str, str]:
     """This run's numbers for the paper's two claims about f_train (unmitigated cells)."""
     rows = data["labels"]["f_train"]
     mats = data["matrices"]["unmitigated"]
@@ -253,6 +269,8 @@ def _claims(data: dict) -> dict[str, str]:
     by_mean = np.argsort(-mean.mean(1), kind="stable")
     by_full = np.argsort(-full.mean(1), kind="stable")
     out = {
+        "rank_learned": (_learned_rank(training, durations) if durations is not None
+                         else "(durations.npz not given)"),
         "rank_mean": ", ".join(f"{rows[j]} ({mean[j].mean():.2f} s)" for j in by_mean),
         "rank_full": ", ".join(f"{rows[j]} ({100 * full[j].mean():.0f} %)" for j in by_full),
     }
@@ -267,13 +285,14 @@ def _claims(data: dict) -> dict[str, str]:
     return out
 
 
-def claims_table(runs: dict[str, dict]) -> str:
+def claims_table(runs: dict[str, tuple]) -> str:
     """The paper's claims about the training frequency beside each run's numbers.
 
     Args:
-        runs: ``{column title: transfer.json contents}``.
+        runs: ``{column title: (transfer.json, training.json contents, durations.npz or
+            None)}``.
     """
-    claims = {name: _claims(d) for name, d in runs.items()}
+    claims = {name: _claims(*r) for name, r in runs.items()}
     names = list(runs)
     lines = ["| the paper (§4, exact-backend training) | " + " | ".join(names) + " |",
              "|---|" + "---|" * len(names)]
@@ -281,6 +300,8 @@ def claims_table(runs: dict[str, dict]) -> str:
              "over every f_inf × shots cell"), "rank_mean"),
             ("the same, ranked by the fraction of episodes that last the full 10 s",
              "rank_full"),
+            (("the same, agents that learned only (last-50 training return at least half "
+              "the maximum): mean duration"), "rank_learned"),
             (("agents trained at 20 Hz give no 10 s episode: 10 s episodes of 20 Hz agents, "
              "all cells"), "full_20")]
     for title, key in rows:
@@ -288,11 +309,12 @@ def claims_table(runs: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def markdown_blocks(data: dict, training: dict) -> dict[str, str]:
+def markdown_blocks(data: dict, training: dict, durations=None) -> dict[str, str]:
     """The result tables of one run as named markdown blocks.
 
     Args:
-        data: ``transfer.json`` contents; training: ``training.json`` contents.
+        data: ``transfer.json`` contents; training: ``training.json`` contents;
+        durations: ``durations.npz`` (``np.load``), for the claims of agents that learned.
     Returns:
         ``{"training": ..., "<mode>-<N>": ... per mode and shot count, "claims": ...}``.
     """
@@ -301,13 +323,14 @@ def markdown_blocks(data: dict, training: dict) -> dict[str, str]:
     for mode, per_shots in data["matrices"].items():
         for n, cell in per_shots.items():
             blocks[f"{mode}-{n}"] = _md_matrix(cell, rows, cols)
-    blocks["claims"] = claims_table({f"this run ({train_backend_of(data)} training)": data})
+    blocks["claims"] = claims_table({f"this run ({train_backend_of(data)} training)":
+                                     (data, training, durations)})
     return blocks
 
 
-def summary_markdown(data: dict, training: dict, figures: list[str]) -> str:
+def summary_markdown(data: dict, training: dict, figures: list[str], durations=None) -> str:
     """``summary.md`` of a run: its configuration, every table, the figures."""
-    blocks = markdown_blocks(data, training)
+    blocks = markdown_blocks(data, training, durations)
     tc = data["train_config"]
     backend = train_backend_of(data)
     pqc = f"{tc['shots']} noiseless shots, parameter shift" if backend == "shots" \
@@ -550,7 +573,7 @@ def main(argv=None) -> int:
     figures = [p.name for p in files["png"] if p.name.startswith("heatmaps_")]
     (out / "summary.md").write_text(summary_markdown(
         json.loads((out / "transfer.json").read_text()), training,
-        figures + ["training_curves.png"]))
+        figures + ["training_curves.png"], np.load(out / "durations.npz")))
     _print_tables(result, {False: "no mitigation", True: "readout mitigation"})
     n_files = sum(len(v) for v in files.values()) + 3
     print(f"\ninference wall time {t_inf:.0f} s; total {time.perf_counter() - t_all:.0f} s; "

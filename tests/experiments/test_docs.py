@@ -36,7 +36,7 @@ def _run_dir(tmp_path, name, result, model):
     training = {"summary": {lab: {"max_return": 10.0 * float(lab) * 0.4,
                                   "mean_return_last50": 3.25, "n_solved": 1,
                                   "solved_episode": [2, -1],
-                                  "per_agent_return_last50": [4.0, 2.5]}
+                                  "per_agent_return_last50": [100.0, 2.5]}
                             for lab in ("20", "50")}}
     (d / "training.json").write_text(json.dumps(training))
     (d / "training_curves.png").write_bytes((d / "heatmaps_unmitigated.png").read_bytes())
@@ -84,6 +84,9 @@ def test_tables_regenerated_between_markers(tmp_path, capsys):
     # 20 Hz agents: the episodes lasting the full 0.4 s, counted over every cell
     full = int(np.sum(res.durations_s[0:2, :, 0] >= 0.4 - 1e-9))
     assert f"| {full} of 40 (" in claims
+    # agents that learned: the first of each f_train (return 100 >= half of 80 and of 200)
+    for a in (0, 2):
+        assert f"({res.durations_s[a, :, 0].mean():.2f} s, 1/2 agents)" in claims
     for key in ("paper-shots", "paper-exact"):
         assert (docs_dir / "figures" / "transfer_matrix" / key / "heatmaps_unmitigated.png"
                 ).read_bytes()[:4] == b"\x89PNG"
