@@ -272,7 +272,13 @@ def _ppo_section(ppo_s) -> list[str]:
            "4 epochs × 4 minibatches, GAE λ 0.95, clip 0.2, entropy 0.01, grad-norm 0.5, "
            "annealed Adam); `purejaxrl` is PureJaxRL's own 64-64 tanh network, the check of "
            "the implementation against the published result (return 500 within 5·10^5 "
-           "steps)."), "",
+           "steps). Where qjax differs from PureJaxRL: separate actor and critic networks "
+           "(the paper's) under one optimizer; a truncated episode (the 10 s cap) bootstraps "
+           "from the value of its final state instead of counting as a termination; "
+           "`hybrid_ps` draws fresh shots for every forward pass, so the old and new "
+           "policy probabilities of the ratio are independent estimates. The learning rate "
+           "is PureJaxRL's 2.5·10^-4 unless the row says otherwise; the hybrids' other "
+           "rates were run on the same seeds, not tuned on separate ones."), "",
            ("| network | lr | env-steps | seeds | solved | env-steps to solve | "
            "mean return, last 100 episodes |"), "|---|---|---|---|---|---|---|"]
     for s in ppo_s:
