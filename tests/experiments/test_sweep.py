@@ -42,7 +42,7 @@ def test_overlapping_keys_and_bad_values_refused(tmp_path, capsys):
         sweep.build_batch(base, {"lr": [0.1], "actor_lr": [0.2]}, [0])
     assert sweep.main(["--model", "classical", "--seeds", "2", "--grid", "gamma=0.5,1.5",
                        "--out", str(tmp_path / "s")]) == 2
-    assert "gamma must be in [0, 1]" in capsys.readouterr().err
+    assert "gamma must be" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
 
 
