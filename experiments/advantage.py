@@ -305,6 +305,27 @@ def _answer(faithful, tuned_s, ppo_s) -> list[str]:
                        f"{_ci(r.get('capped'))}.")
         if not cis:
             out.append(f"* {name}: not run for both a hybrid and the classical model.")
+    best = {}  # per network, its PPO run with most solved agents (then the lower mean)
+    for s in ppo_s:
+        for n, v in s.items():
+            key = (-v["summary"]["n_solved"], v["summary"]["mean"])
+            if n not in best or key < (-best[n]["summary"]["n_solved"],
+                                       best[n]["summary"]["mean"]):
+                best[n] = v
+    if "classical" in best:
+        c = best["classical"]
+        for h in HYBRIDS:
+            if h not in best:
+                continue
+            v = best[h]
+            se_h, se_c = np.asarray(v["solved_episode"]), np.asarray(c["solved_episode"])
+            r = (bootstrap_ratio_ci(se_h[se_h >= 0], se_c[se_c >= 0])
+                 if (se_h >= 0).any() and (se_c >= 0).any() else None)
+            out.append(f"* PPO, {h} (lr {v['lr']:g}) vs classical (lr {c['lr']:g}), each at "
+                       "the learning rate with the most solved agents among those run: solved "
+                       f"{v['summary']['n_solved']}/{v['summary']['n']} vs "
+                       f"{c['summary']['n_solved']}/{c['summary']['n']}; over solved agents "
+                       f"the hybrid is {_verdict(r)}, ratio {_ci(r)}.")
     for s in ppo_s:
         if not s:
             continue
