@@ -211,8 +211,8 @@ def plot_figures(out: Path, results: dict) -> None:
             if len(solved):
                 ax.errorbar(i + 0.3, solved.mean(), yerr=solved.std(), fmt="o", color="k",
                             capsize=4)
-            ax.text(i, ax.get_ylim()[0], f"{len(solved)}/{len(v)} solved", ha="center",
-                    va="bottom", fontsize=7)
+            ax.text(i, 0.01, f"{len(solved)}/{len(v)} solved", ha="center", va="bottom",
+                    fontsize=7, transform=ax.get_xaxis_transform())
         ax.set_xticks(range(len(results)), [_LABELS[n] for n in results], fontsize=7)
         ax.set_ylabel(label)
     fig.suptitle("PPO: one dot per solved seed; black: mean ± std over solved", fontsize=9)
