@@ -11,7 +11,8 @@ hyperparameters) with :func:`qjax.agents.train` and reports:
 * useful FLOP, counted from the network shapes: ``2 x (kernel weights)`` per forward pass,
   per agent-step the actor forward when acting, then actor and critic forward and
   backward in the update (backward = 2 x forward);
-* wall time split into compilation (JAX's own compile events), rollout and update (the
+* wall time split into compilation (JAX's own compile events: tracing, lowering and XLA;
+  the batch's init is compiled first and reported apart), rollout and update (the
   jitted chunks' time split by the rollout's share, measured on the final batch by timing
   the trainer's rollout stage alone against its whole episode) and host (the rest);
 * achieved useful GFLOP/s, and the ratio of the wall time to the floor: useful FLOP at the
@@ -90,12 +91,14 @@ class _CompileClock:
               "/jax/core/compile/backend_compile_duration")
 
     def __init__(self):
-        self.total = 0.0
+        self.total, self.backend = 0.0, 0.0
         jax.monitoring.register_event_duration_secs_listener(self._listen)
 
     def _listen(self, event, duration, **_):
         if event in self.EVENTS:
             self.total += duration
+        if event == self.EVENTS[-1]:  # XLA itself (skipped on a persistent-cache hit)
+            self.backend += duration
 
 
 def rollout_share(config: TrainConfig, state, repeats: int) -> float:
@@ -111,9 +114,13 @@ def rollout_share(config: TrainConfig, state, repeats: int) -> float:
 
 def bench_model(model: str, config: TrainConfig, seeds: list[int], rates: dict,
                 clock: _CompileClock, chunk: int, repeats: int) -> dict:
-    c0 = clock.total
+    # the batch's init compiles outside the chunks: done first, counted apart
+    c0, b0, t0 = clock.total, clock.backend, time.perf_counter()
+    jax.block_until_ready(init_batch([config] * len(seeds), seeds))
+    init_s = time.perf_counter() - t0
+    c1 = clock.total
     r = train(config, seeds, progress=False, chunk_episodes=chunk)
-    compile_s = clock.total - c0
+    compile_s = clock.total - c1  # (inside the chunks: the first call of each shape)
     steps = float(np.nansum(r.returns))
     state0 = init_batch([config], seeds[:1])
     fa = forward_flop(jax.tree.map(lambda x: x[0], state0.actor_params))
@@ -135,6 +142,8 @@ def bench_model(model: str, config: TrainConfig, seeds: list[int], rates: dict,
         "useful_agent_steps": steps, "forward_flop_actor": fa, "forward_flop_critic": fc,
         "useful_flop": flop, "circuit_evaluations": circuits,
         "sequential_steps": sequential,
+        "init_s": init_s, "init_compile_s": c1 - c0,
+        "xla_compile_s": clock.backend - b0,
         "wall_s": r.wall_time_s, "compile_s": compile_s, "rollout_s": run_s * share,
         "update_s": run_s * (1 - share), "host_s": r.wall_time_s - r.chunk_time_s,
         "achieved_gflops": flop / r.wall_time_s / 1e9,
@@ -177,7 +186,8 @@ def main(argv=None) -> dict:
         print(f"[floor] {model}: {row['useful_agent_steps']:.3g} agent-steps, "
               f"{row['useful_flop']:.3g} FLOP; wall {row['wall_s']:.1f} s = compile "
               f"{row['compile_s']:.1f} + rollout {row['rollout_s']:.1f} + update "
-              f"{row['update_s']:.1f} + host {row['host_s']:.1f}; "
+              f"{row['update_s']:.1f} + host {row['host_s']:.1f} (init {row['init_s']:.1f} "
+              f"before; XLA compile {row['xla_compile_s']:.1f}); "
               f"{row['achieved_gflops']:.2f} GFLOP/s; floor {row['floor_s']:.2f} s, "
               f"wall/floor {row['wall_over_floor']:.1f}x (without compile "
               f"{row['run_over_floor']:.1f}x)", file=sys.stdout, flush=True)

@@ -538,3 +538,18 @@ def test_progress_off_a_terminal_is_one_line_per_chunk(capsys, tiny_run):
     n_chunks = -(-tiny_run.episodes_run // 4)
     assert len(lines) == n_chunks, err
     assert lines[-1].startswith(f"tiny: {tiny_run.episodes_run}/{TINY.episodes} ep, solved ")
+
+
+def test_compilation_cache_dir(monkeypatch, tmp_path):
+    """The persistent compilation cache lives in ``$QJAX_CACHE_DIR``, else under
+    ``$XDG_CACHE_HOME/qjax/jax``; training turns it on (or keeps the one JAX has)."""
+    from qjax.agents.train import default_cache_dir, enable_compilation_cache
+
+    monkeypatch.delenv("QJAX_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert default_cache_dir() == str(tmp_path / "qjax" / "jax")
+    monkeypatch.setenv("QJAX_CACHE_DIR", str(tmp_path / "c"))
+    assert default_cache_dir() == str(tmp_path / "c")
+    train(TINY.replace(episodes=1), [0], progress=False)
+    assert enable_compilation_cache() == jax.config.jax_compilation_cache_dir
+    assert jax.config.jax_compilation_cache_dir
