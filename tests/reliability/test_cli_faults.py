@@ -185,3 +185,27 @@ def test_sigint_prints_one_line_exits_130_and_resume_is_bit_identical(tmp_path, 
     assert ensemble.main(args + ["--out", str(ref)]) == 0
     assert _returns(out) == _returns(ref)
     assert not list(out.rglob("*.orbax-checkpoint-tmp*"))
+
+
+@pytest.mark.slow  # a cold subprocess plus two in-process runs: minutes on a loaded machine
+def test_sigkill_mid_run_then_resume_is_bit_identical(tmp_path):
+    """``kill -9`` at whatever point training has reached (mid-chunk or mid-save): the
+    next ``--resume`` finishes with the uninterrupted run's results."""
+    args = [a if a != "6" else "30" for a in CLI_TINY]
+    out = tmp_path / "ens"
+    proc = subprocess.Popen([sys.executable, "-m", "experiments.ensemble", *args, "--out",
+                             str(out)], cwd=ROOT, env=cli_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    first = out / "hybrid_exact" / "state" / "4" / ckpt.MANIFEST
+    deadline = time.monotonic() + 400
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.kill()
+    proc.wait(timeout=60)
+    status = ckpt.run_status(out / "hybrid_exact")
+    assert status is not None and not status.complete
+    assert ensemble.main(args + ["--out", str(out)]) == 2  # not discarded silently
+    assert ensemble.main(args + ["--out", str(out), "--resume"]) == 0
+    ref = tmp_path / "ref"
+    assert ensemble.main(args + ["--out", str(ref)]) == 0
+    assert _returns(out) == _returns(ref)
