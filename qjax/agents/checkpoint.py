@@ -213,7 +213,15 @@ def load_agent(out_dir, seed: int) -> AgentCheckpoint:
     if problem is not None:
         raise CheckpointError(f"checkpoint {d} is corrupted: {problem}")
     try:
-        config = TrainConfig.from_dict(json.loads((d / "config.json").read_text()))
+        stored = json.loads((d / "config.json").read_text())
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {d} is corrupted: config.json: {e}") from e
+    try:
+        config = TrainConfig.from_dict(stored)
+    except (ValueError, TypeError) as e:
+        raise CheckpointError(f"checkpoint {d}: config.json is not a qjax TrainConfig: "
+                              f"{e}") from e
+    try:
         meta = json.loads((d / "meta.json").read_text())
         params = ocp.StandardCheckpointer().restore(d / "params")
     except Exception as e:
