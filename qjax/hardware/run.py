@@ -284,6 +284,13 @@ def _main(args) -> dict:
               f"{auto['tolerance']:g} of the saturated {auto['saturated_fidelity']:.4f}, "
               f"{auto['shots_per_point']} shots per wait, emulator, noise {args.noise})",
               file=sys.stderr)
+    if args.restless and args.restless_decode == "mitigate":  # refused before any work
+        from qjax.hardware import restless
+        from qjax.quantum.noise import NoiseProfile
+
+        restless.check_mitigation(restless.model_from_noise(
+            NoiseProfile.from_name(args.noise),
+            (cal.readout_duration_us + args.reset_wait_us) * 1e-6))
     if args.dry_run:
         check_out_dir(args.dry_run)
         return _dry_run(args, cal)
