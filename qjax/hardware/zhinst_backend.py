@@ -229,6 +229,12 @@ class ZhinstBackend:
         if config is not None and fields:
             raise ValueError("pass either config=ZhinstConfig(...) or its fields, not both")
         self.config = config if config is not None else ZhinstConfig(**fields)
+        if session_factory is None:
+            try:
+                import zhinst.toolkit  # noqa: F401 - the live session needs it
+            except ImportError:
+                raise ImportError("the zhinst backend needs zhinst-toolkit and zhinst-core: "
+                                  "pip install 'qjax[zhinst]'") from None
         self._session_factory = session_factory
         self._session = self._hd = self._qa = None
         self._program: Program | None = None
