@@ -266,7 +266,7 @@ def _dry_run(args, cal: Calibration) -> dict:
 
 
 def _main(args) -> dict:
-    from qjax.hardware.cli.run_report import format_realtime, format_table, plot
+    from qjax.hardware.cli.run_report import format_realtime, format_table, plot, plot_realtime
 
     try:
         cal = Calibration.load(args.calibration) if args.calibration else Calibration.vtt_q5()
@@ -345,7 +345,13 @@ def _main(args) -> dict:
     plot([r for r in rows if r["frequency_hz"] == args.frequency[0]], png,
          f"qjax hardware path ({args.mode} mode, {'+'.join(args.backend)}, noise {args.noise}, "
          f"{args.frequency[0]:g} Hz, reset {args.reset_wait_us:g} µs)")
-    print(f"wrote {json_path} and {png}")
+    written = [json_path, png]
+    if args.realtime:
+        written.append(args.out / f"{stem}_frequency.png")
+        plot_realtime(rows, written[-1], f"qjax hardware path in real time ({args.mode} mode, "
+                      f"noise {args.noise}, reset {args.reset_wait_us:g} µs"
+                      + (", restless" if args.restless else "") + ")")
+    print("wrote " + ", ".join(map(str, written)))
     return report
 
 

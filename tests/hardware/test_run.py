@@ -299,3 +299,21 @@ def test_realtime_table_reports_the_highest_frequency_that_balances_in_time():
             row(1024, 50.0, [100, 80], [0, 0])]  # in time, but falls
     text = format_realtime(rows)
     assert text.splitlines()[-1].endswith("emulator 128 shots: 50 Hz; emulator 1024 shots: none")
+
+
+def test_cli_realtime_sweeps_frequencies_and_draws_score_against_f(tiny_checkpoint, tmp_path,
+                                                                    capsys):
+    out = tmp_path / "rt"
+    report = main(["--checkpoint", str(tiny_checkpoint), "--seed", "7", "--realtime",
+                   "--shots", "8", "--frequency", "50", "100", "--episodes", "1",
+                   "--out", str(out), "--quiet"])
+    text = capsys.readouterr().out
+    assert "highest control frequency at which the agent balances in time" in text
+    rows = report["rows"]
+    assert [(r["shots"], r["frequency_hz"], r["max_steps"]) for r in rows] == [
+        (8, 50.0, 500), (8, 100.0, 1000)]
+    for r in rows:  # paced: no step faster than the period
+        assert r["loop_it_s"] > 0 and len(r["deadline_misses"]) == 1
+        assert r["wall_s"] >= r["steps"] / r["frequency_hz"] * 0.99
+    assert (out / "hardware_waveforms_realtime_frequency.png").stat().st_size > 10_000
+    assert json.loads((out / "hardware_waveforms_realtime.json").read_text())["complete"]

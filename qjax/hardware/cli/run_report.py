@@ -6,7 +6,7 @@ from pathlib import Path
 
 from qjax.hardware.loop import PAPER_IQM_STACK, PAPER_LOW_LEVEL, PAPER_SCORE
 
-__all__ = ["format_ratios", "format_realtime", "format_table", "plot"]
+__all__ = ["format_ratios", "format_realtime", "format_table", "plot", "plot_realtime"]
 
 
 def format_ratios(rows: list[dict]) -> str:
@@ -151,3 +151,39 @@ def format_realtime(rows: list[dict]) -> str:
     lines.append("highest control frequency at which the agent balances in time: " + "; ".join(
         f"{b} {s} shots: {'none' if f is None else f'{f:g} Hz'}" for (b, s), f in best.items()))
     return "\n".join(lines)
+
+
+def plot_realtime(rows: list[dict], path: Path, title: str) -> None:
+    """Real-time mode: score (fraction of the episode balanced) and missed deadlines against
+    the control frequency, one line per backend and shot count."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.8))
+    for key in dict.fromkeys((r["backend"], r["shots"]) for r in rows):
+        rs = sorted((r for r in rows if (r["backend"], r["shots"]) == key),
+                    key=lambda r: r["frequency_hz"])
+        f = [r["frequency_hz"] for r in rs]
+        ax1.errorbar(f, [r["score_mean"] / r["max_steps"] for r in rs],
+                     yerr=[r["score_std"] / r["max_steps"] for r in rs], fmt="o-", capsize=3,
+                     label=f"{key[0]}, {key[1]} shots")
+        ax2.plot(f, [100 * sum(r["deadline_misses"]) / max(r["steps"], 1) for r in rs], "s--",
+                 label=f"{key[0]}, {key[1]} shots")
+    ax1.axhline(BALANCE_FRACTION, color="r", lw=1, label=f"balances ({BALANCE_FRACTION:.0%})")
+    ax2.axhline(100 * MAX_MISS_FRACTION, color="r", lw=1,
+                label=f"in time (≤ {MAX_MISS_FRACTION:.0%})")
+    for ax, ylabel in ((ax1, "score / steps of the 10 s episode"),
+                       (ax2, "missed deadlines (% of steps)")):
+        ax.set_xscale("log")
+        ax.set_xlabel("control frequency (Hz)")
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=7)
+        ax.grid(True, which="both", alpha=0.25)
+    ax1.set_title("(a) score against the control frequency")
+    ax2.set_title("(b) deadline misses")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
