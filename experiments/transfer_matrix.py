@@ -45,6 +45,7 @@ from qjax.transfer import (
     TransferResult,
     check_frequencies,
     check_shot_counts,
+    full_episode_seconds,
     recipe_config,
     run_transfer,
     train_or_load,
@@ -261,25 +262,41 @@ def _learned_rank(training: dict, durations) -> str:
 
 
 def _claims(data: dict, training: dict | None = None, durations=None) -> dict[str, str]:
-    """This run's numbers for the paper's two claims about f_train (unmitigated cells)."""
+    """This run's numbers for the paper's two claims about f_train (unmitigated cells).
+
+    With ``durations`` (``durations.npz``) a full episode is one that reached the step cap
+    (:func:`qjax.transfer.full_episode_seconds`); without, the stored ``full_fraction``.
+    """
     rows = data["labels"]["f_train"]
     mats = data["matrices"]["unmitigated"]
     mean = np.mean([np.asarray(m["mean"]) for m in mats.values()], axis=0)  # (F_train, F_inf)
-    full = np.mean([np.asarray(m["full_fraction"]) for m in mats.values()], axis=0)
+    n_full, n_all = np.zeros(len(rows)), np.zeros(len(rows))
+    if durations is not None:
+        d, ft = np.asarray(durations["durations_s"]), np.asarray(durations["train_frequency_hz"])
+        mode = list(np.asarray(durations["mitigate_modes"])).index(False)
+        cap = full_episode_seconds(np.asarray(durations["inference_frequencies_hz"]),
+                                   data["episode_seconds"])
+        for j, lab in enumerate(rows):
+            x = d[np.isclose(ft, paper_frequency(lab)), :, mode]  # (a, F_inf, S, E)
+            n_full[j] = np.sum(x >= cap[None, :, None, None] - 1e-6)
+            n_all[j] = x.size
+    else:
+        for j in range(len(rows)):
+            n_full[j] = sum(float(np.sum(np.asarray(m["full_fraction"][j]) * np.asarray(m["n"][j])))
+                            for m in mats.values())
+            n_all[j] = sum(float(np.sum(m["n"][j])) for m in mats.values())
+    frac = n_full / n_all
     by_mean = np.argsort(-mean.mean(1), kind="stable")
-    by_full = np.argsort(-full.mean(1), kind="stable")
+    by_full = np.argsort(-frac, kind="stable")
     out = {
         "rank_learned": (_learned_rank(training, durations) if durations is not None
                          else "(durations.npz not given)"),
         "rank_mean": ", ".join(f"{rows[j]} ({mean[j].mean():.2f} s)" for j in by_mean),
-        "rank_full": ", ".join(f"{rows[j]} ({100 * full[j].mean():.0f} %)" for j in by_full),
+        "rank_full": ", ".join(f"{rows[j]} ({100 * frac[j]:.0f} %)" for j in by_full),
     }
     if "20" in rows:
         j = rows.index("20")
-        n = sum(int(np.sum(m["n"][j])) for m in mats.values())
-        k = sum(float(np.sum(np.asarray(m["full_fraction"][j]) * np.asarray(m["n"][j])))
-                for m in mats.values())
-        out["full_20"] = f"{round(k)} of {n} ({100 * k / n:.0f} %)"
+        out["full_20"] = f"{round(n_full[j])} of {round(n_all[j])} ({100 * frac[j]:.0f} %)"
     else:
         out["full_20"] = "not trained at 20 Hz"
     return out
@@ -298,12 +315,12 @@ def claims_table(runs: dict[str, tuple]) -> str:
              "|---|" + "---|" * len(names)]
     rows = [(("33 Hz-trained agents transfer most reliably: f_train ranked by mean duration "
              "over every f_inf × shots cell"), "rank_mean"),
-            ("the same, ranked by the fraction of episodes that last the full 10 s",
-             "rank_full"),
+            (("the same, ranked by the fraction of episodes that reach the step cap (10 s; "
+              "9.99 s at 33 Hz)"), "rank_full"),
             (("the same, agents that learned only (last-50 training return at least half "
               "the maximum): mean duration"), "rank_learned"),
-            (("agents trained at 20 Hz give no 10 s episode: 10 s episodes of 20 Hz agents, "
-             "all cells"), "full_20")]
+            (("agents trained at 20 Hz give no 10 s episode: episodes of 20 Hz agents that "
+              "reach the cap, all cells"), "full_20")]
     for title, key in rows:
         lines.append(f"| {title} | " + " | ".join(claims[n][key] for n in names) + " |")
     return "\n".join(lines)
@@ -563,7 +580,9 @@ def main(argv=None) -> int:
              "greedy": args.greedy, "inference_seed": args.seed,
              "wall_time_s": {"train_or_load": round(t_train, 1), "inference": round(t_inf, 1),
                              "per_f_inf": result.wall_time_s}}
-    files = write_outputs(result, out, title=f"recipe {args.recipe}: ", extra=extra)
+    title = f"recipe {args.recipe}" + (", exact training" if args.train_backend == "exact"
+                                       else "")
+    files = write_outputs(result, out, title=f"{title}: ", extra=extra)
     (out / "training.json").write_text(json.dumps(
         {"recipe": args.recipe, "summary": summary,
          "returns": {k: np.round(v, 2).tolist() for k, v in returns.items()}}))

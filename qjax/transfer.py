@@ -56,6 +56,7 @@ __all__ = [
     "TransferResult",
     "check_frequencies",
     "check_shot_counts",
+    "full_episode_seconds",
     "load_agents",
     "make_batch_fn",
     "recipe_config",
@@ -214,6 +215,17 @@ class AgentBatch:
 
     def __len__(self) -> int:
         return len(self.seeds)
+
+
+def full_episode_seconds(frequencies_hz: Sequence[float],
+                         episode_seconds: float = 10.0) -> np.ndarray:
+    """Duration (s) of an episode that reaches the step cap at each frequency:
+    ``max_steps x tau``, e.g. 9.99 s at 100/3 Hz (333 steps of 0.03 s)."""
+    out = []
+    for f in frequencies_hz:
+        env = CartPoleParams(frequency_hz=float(f), episode_seconds=episode_seconds)
+        out.append(env.max_steps * float(env.tau))
+    return np.asarray(out)
 
 
 def _run_dir(root, frequency_hz: float) -> Path:
@@ -405,9 +417,16 @@ class TransferResult:
     def train_frequencies_hz(self) -> tuple[float, ...]:
         return tuple(sorted({float(f) for f in self.train_frequency_hz}))
 
+    @property
+    def full_seconds(self) -> np.ndarray:
+        """``(F_inf,)`` duration of an episode that reached the cap: ``max_steps x tau``
+        (9.99 s at 33 Hz, where 333 steps of 0.03 s fit in 10 s)."""
+        return full_episode_seconds(self.inference_frequencies_hz, self.episode_seconds)
+
     def cells(self, mitigate: bool = False) -> dict[str, np.ndarray]:
         """Per (shots, f_train, f_inf): ``mean``, ``std`` (ddof 0, over seeds x episodes),
-        ``std_of_agent_means``, ``full_fraction`` (episodes lasting the full 10 s) and
+        ``std_of_agent_means``, ``full_fraction`` (episodes that reached the cap,
+        :attr:`full_seconds`) and
         ``n``; each of shape ``(S, F_train, F_inf)``."""
         m = self.mitigate_modes.index(bool(mitigate))
         d = self.durations_s[:, :, m]  # (A, F, S, E)
@@ -415,7 +434,7 @@ class TransferResult:
         shape = (len(self.shots), len(ft), len(self.inference_frequencies_hz))
         out = {k: np.zeros(shape) for k in ("mean", "std", "std_of_agent_means",
                                             "full_fraction", "n")}
-        full = np.asarray([self.episode_seconds] * len(self.inference_frequencies_hz))
+        full = self.full_seconds
         for j, f in enumerate(ft):
             sel = d[self.train_frequency_hz == f]  # (a, F, S, E)
             x = np.transpose(sel, (2, 1, 0, 3))  # (S, F, a, E)

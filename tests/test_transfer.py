@@ -22,8 +22,10 @@ from qjax.quantum.noise import NoiseProfile
 from qjax.transfer import (
     MAX_SHOTS,
     AgentBatch,
+    TransferResult,
     check_frequencies,
     check_shot_counts,
+    full_episode_seconds,
     make_batch_fn,
     recipe_config,
     run_transfer,
@@ -217,6 +219,18 @@ def test_shots_bounded_by_the_samplers_integer_type():
     for bad in ([2**24 + 1], ["1e12"], [1e12], [float("inf")]):
         with pytest.raises(ValueError, match="2\\^24|positive integers"):
             check_shot_counts(bad)
+
+
+def test_a_full_episode_is_the_step_cap_also_at_33_hz():
+    # 333 steps of 0.03 s fit in 10 s: a capped 33 Hz episode lasts 9.99 s
+    np.testing.assert_allclose(full_episode_seconds([20, 100 / 3, 100]), [10.0, 9.99, 10.0])
+    d = np.array([333, 332]) * 0.03
+    res = TransferResult(durations_s=d.reshape(1, 1, 1, 1, 2),
+                         train_frequency_hz=np.array([50.0]),
+                         inference_frequencies_hz=(100 / 3,), shots=(128,),
+                         mitigate_modes=(False,), seeds=np.array([0]), episode_seconds=10.0,
+                         noise={}, wall_time_s={})
+    assert res.cells(False)["full_fraction"][0, 0, 0] == 0.5
 
 
 def test_difference_cells_pair_episodes(result):
