@@ -272,7 +272,13 @@ def _ppo_section(ppo_s) -> list[str]:
            "4 epochs × 4 minibatches, GAE λ 0.95, clip 0.2, entropy 0.01, grad-norm 0.5, "
            "annealed Adam); `purejaxrl` is PureJaxRL's own 64-64 tanh network, the check of "
            "the implementation against the published result (return 500 within 5·10^5 "
-           "steps)."), "",
+           "steps). Where qjax differs from PureJaxRL: separate actor and critic networks "
+           "(the paper's) under one optimizer; a truncated episode (the 10 s cap) bootstraps "
+           "from the value of its final state instead of counting as a termination; "
+           "`hybrid_ps` draws fresh shots for every forward pass, so the old and new "
+           "policy probabilities of the ratio are independent estimates. The learning rate "
+           "is PureJaxRL's 2.5·10^-4 unless the row says otherwise; the hybrids' other "
+           "rates were run on the same seeds, not tuned on separate ones."), "",
            ("| network | lr | env-steps | seeds | solved | env-steps to solve | "
            "mean return, last 100 episodes |"), "|---|---|---|---|---|---|---|"]
     for s in ppo_s:
@@ -299,6 +305,27 @@ def _answer(faithful, tuned_s, ppo_s) -> list[str]:
                        f"{_ci(r.get('capped'))}.")
         if not cis:
             out.append(f"* {name}: not run for both a hybrid and the classical model.")
+    best = {}  # per network, its PPO run with most solved agents (then the lower mean)
+    for s in ppo_s:
+        for n, v in s.items():
+            key = (-v["summary"]["n_solved"], v["summary"]["mean"])
+            if n not in best or key < (-best[n]["summary"]["n_solved"],
+                                       best[n]["summary"]["mean"]):
+                best[n] = v
+    if "classical" in best:
+        c = best["classical"]
+        for h in HYBRIDS:
+            if h not in best:
+                continue
+            v = best[h]
+            se_h, se_c = np.asarray(v["solved_episode"]), np.asarray(c["solved_episode"])
+            r = (bootstrap_ratio_ci(se_h[se_h >= 0], se_c[se_c >= 0])
+                 if (se_h >= 0).any() and (se_c >= 0).any() else None)
+            out.append(f"* PPO, {h} (lr {v['lr']:g}) vs classical (lr {c['lr']:g}), each at "
+                       "the learning rate with the most solved agents among those run: solved "
+                       f"{v['summary']['n_solved']}/{v['summary']['n']} vs "
+                       f"{c['summary']['n_solved']}/{c['summary']['n']}; over solved agents "
+                       f"the hybrid is {_verdict(r)}, ratio {_ci(r)}.")
     for s in ppo_s:
         if not s:
             continue
