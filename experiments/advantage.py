@@ -127,7 +127,7 @@ def _ci(r: dict | None) -> str:
 
 def _verdict(r: dict | None) -> str:
     if not r:
-        return "cannot be compared"
+        return "not comparable (no solved agents on one side)"
     if r["hi"] < 1:
         return "faster (the 95 % CI lies below 1)"
     if r["lo"] > 1:
