@@ -267,6 +267,20 @@ def _run_record(configs: Sequence[TrainConfig], seeds: Sequence[int]) -> dict:
     return {"format": FORMAT, "configs": cfgs, "seeds": [int(s) for s in seeds]}
 
 
+def _with_defaults(stored: dict) -> dict:
+    """``stored`` with each config read back through :class:`TrainConfig` (data only), so
+    fields added to the config since the run was written take their defaults (every new
+    field's default reproduces the earlier behaviour). Unreadable configs stay as stored."""
+    cfgs = stored.get("configs")
+    if not (isinstance(cfgs, list) and all(isinstance(c, dict) for c in cfgs)):
+        return stored
+    try:
+        cfgs = [TrainConfig.from_dict(c).to_dict() for c in cfgs]
+    except (TypeError, ValueError):
+        return stored
+    return {**stored, "configs": cfgs}
+
+
 def check_run_dir(out_dir, configs: Sequence[TrainConfig] | TrainConfig,
                   seeds: Sequence[int]) -> None:
     """Refuse ``out_dir`` if it holds a different run (config or seeds) or an unreadable
@@ -285,6 +299,7 @@ def check_run_dir(out_dir, configs: Sequence[TrainConfig] | TrainConfig,
     except Exception as e:
         raise CheckpointError(f"{path} is corrupted: {e}") from e
     want = _run_record(configs, seeds)
+    stored = _with_defaults(stored)
     if stored != want:
         diffs = []
         if stored.get("seeds") != want["seeds"]:

@@ -126,3 +126,26 @@ def test_evaluate_greedy_exact_matches_manual_rollout():
         if bool(term) or bool(trunc):
             break
     assert got == n
+
+
+def test_run_record_without_newer_config_fields_still_matches(tmp_path):
+    """A run.json written before a config field existed matches the same run today: the
+    missing field takes its default (which reproduces the earlier behaviour); a stored
+    value that differs from the default is still a different run."""
+    import json
+
+    from qjax.agents import check_run_dir
+    from qjax.agents.checkpoint import start_run_dir
+
+    cfg = TrainConfig(model="hybrid_exact", episodes=3)
+    start_run_dir(tmp_path, [cfg, cfg], [0, 1])
+    path = tmp_path / "run.json"
+    record = json.loads(path.read_text())
+    for name in ("block_steps", "entropy_coef", "max_grad_norm", "ansatz"):
+        record["configs"][0].pop(name)
+    path.write_text(json.dumps(record))
+    check_run_dir(tmp_path, cfg, [0, 1])
+    record["configs"][0]["block_steps"] = 25
+    path.write_text(json.dumps(record))
+    with pytest.raises(CheckpointError, match="block_steps"):
+        check_run_dir(tmp_path, cfg, [0, 1])
