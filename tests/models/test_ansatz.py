@@ -46,6 +46,7 @@ def test_paper_preset_is_the_paper_model():
     assert TrainConfig(model="hybrid_exact").make_models()[0] == actor
 
 
+@pytest.mark.slow
 def test_reupload_shot_gradient_matches_exact_on_average():
     actor, _ = make_models("hybrid_ps", ansatz="reupload")
     exact, _ = make_models("hybrid_exact", ansatz="reupload")
