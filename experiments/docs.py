@@ -11,7 +11,8 @@ A doc holds each generated table between two marker comments::
 
 and the command rewrites what lies between them from a run's own output files (the
 transfer study's ``transfer.json`` and ``training.json``, the ensemble's ``summary.md``),
-copies the run's figures to ``docs/figures/<study>/``, and lists the markers it filled and
+copies the run's figures to ``docs/figures/<study>/`` (``README.md``'s markers are filled
+too), and lists the markers it filled and
 those it left (no run given for them). Nothing else in a doc changes, so the prose around
 a table is written once and the numbers always come from a run.
 
@@ -114,6 +115,8 @@ def main(argv=None) -> int:
                    help="the ensemble study's --out")
     p.add_argument("--docs", type=_run_dir, default=ROOT / "docs",
                    help="the docs directory (default: the repository's docs/)")
+    p.add_argument("--readme", type=Path, default=None,
+                   help="also fill this file's markers (default: README.md beside --docs)")
     args = p.parse_args(argv)
     try:
         for d in args.transfer:
@@ -130,7 +133,11 @@ def main(argv=None) -> int:
         if args.ensemble is not None:
             blocks.update(ensemble_blocks(args.ensemble, figures))
         used = set()
-        for doc in sorted(args.docs.glob("*.md")):
+        docs = sorted(args.docs.glob("*.md"))
+        readme = args.readme or args.docs.parent / "README.md"
+        if readme.is_file():
+            docs.append(readme)
+        for doc in docs:
             text, filled, left = fill(doc.read_text(), blocks)
             if filled:
                 doc.write_text(text)

@@ -108,3 +108,15 @@ def test_unclosed_marker_and_wrong_dirs_refused(tmp_path, capsys):
         docs.fill("<!-- generated: a -->\nno end\n", {"a": "x"})
     assert docs.main(["--transfer", str(tmp_path), "--docs", str(tmp_path)]) == 2
     assert "not a transfer-matrix output dir" in capsys.readouterr().err
+
+
+def test_readme_beside_the_docs_is_filled_too(tmp_path):
+    shots_run = _run_dir(tmp_path, "shots", _result(0), "hybrid_ps")
+    docs_dir = tmp_path / "docs"
+    docs_dir.mkdir()
+    readme = tmp_path / "README.md"
+    readme.write_text("# front\n<!-- generated: transfer/claims -->\nstale\n"
+                      "<!-- end generated -->\n")
+    assert docs.main(["--transfer", str(shots_run), "--docs", str(docs_dir)]) == 0
+    text = readme.read_text()
+    assert "stale" not in text and "shots training (paper recipe)" in text
