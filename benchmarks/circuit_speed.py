@@ -36,7 +36,7 @@ XLA splits a kernel over the CPU threads, the wake-up of the second thread, ~100
 waited for once at the end (JAX's asynchronous dispatch overlaps each call's overheads with
 the previous one's work): the throughput of a sweep that runs many batches.
 
-Target (issue 7): qjax exact >= 10x PennyLane at batch >= 1000 (both measures reported).
+Target: qjax exact >= 10x PennyLane at batch >= 1000 (both measures reported).
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ reported in its own column. The columns:
 * ``gymnasium_vec``: ``CartPoleVectorEnv(num_envs=B)`` stepped from a Python loop with
   numpy random actions (its own autoreset), capped by a time budget.
 
-Target (issue 7): qjax >= gymnax at every batch size >= 50.
+Target: qjax >= gymnax at every batch size >= 50.
 """
 
 from __future__ import annotations

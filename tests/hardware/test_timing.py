@@ -30,7 +30,7 @@ def test_fit_matches_scipy_linregress():
     assert fit.slope_s == pytest.approx(ref.slope, rel=1e-10)
     assert fit.slope_std_s == pytest.approx(ref.stderr, rel=1e-8)
     assert fit.intercept_std_s == pytest.approx(ref.intercept_stderr, rel=1e-8)
-    # DESIGN.md's numbers: ≈ 121 ms fixed + ≈ 237 µs per shot
+    # the least-squares line through the paper's Table 2: ≈ 121 ms fixed + ≈ 237 µs per shot
     assert fit.intercept_s == pytest.approx(0.121, abs=1e-3)
     assert fit.slope_s == pytest.approx(237e-6, abs=1e-6)
 
