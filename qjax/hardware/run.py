@@ -88,6 +88,7 @@ def _reset_wait_arg(text: str):
 
 
 def parse_args(argv=None) -> argparse.Namespace:
+    # a flat list of flags and their one-line checks (longer than a screen on purpose)
     p = argparse.ArgumentParser(prog="python -m qjax.hardware.run", description=__doc__.split(
         "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", type=Path, help="qjax.agents run directory (default: the "
@@ -265,13 +266,10 @@ def _dry_run(args, cal: Calibration) -> dict:
     return {"dry_run": [str(f) for f in files]}
 
 
-def _main(args) -> dict:
-    from qjax.hardware.cli.run_report import format_realtime, format_table, plot, plot_realtime
-
-    try:
-        cal = Calibration.load(args.calibration) if args.calibration else Calibration.vtt_q5()
-    except TypeError as e:  # a field of the wrong type: the file's fault, not a bug
-        raise ValueError(f"calibration {args.calibration}: {e}") from None
+def _reset_wait(args, cal: Calibration) -> dict | None:
+    """Set ``args.reset_wait_us`` (the calibration's, a number, or ``auto``'s choice) and
+    refuse a restless mitigation it cannot support, before any work; returns ``auto``'s
+    record (``None`` without ``auto``)."""
     if args.reset_wait_us is None:
         args.reset_wait_us = cal.reset_wait_us
     auto = None
@@ -291,6 +289,15 @@ def _main(args) -> dict:
         restless.check_mitigation(restless.model_from_noise(
             NoiseProfile.from_name(args.noise),
             (cal.readout_duration_us + args.reset_wait_us) * 1e-6))
+    return auto
+
+
+def _main(args) -> dict:
+    try:
+        cal = Calibration.load(args.calibration) if args.calibration else Calibration.vtt_q5()
+    except TypeError as e:  # a field of the wrong type: the file's fault, not a bug
+        raise ValueError(f"calibration {args.calibration}: {e}") from None
+    auto = _reset_wait(args, cal)
     if args.dry_run:
         check_out_dir(args.dry_run)
         return _dry_run(args, cal)
@@ -335,6 +342,15 @@ def _main(args) -> dict:
         policy = res["policy"]
         for msg in res["close_errors"]:
             print(f"warning: {msg}", file=sys.stderr)
+    _finish(args, report, json_path, policy, time.perf_counter() - t0)
+    return report
+
+
+def _finish(args, report: dict, json_path: Path, policy, wall_s: float) -> None:
+    """Print the tables, complete the report on disk, draw the figures."""
+    from qjax.hardware.cli.run_report import format_realtime, format_table, plot, plot_realtime
+
+    stem = json_path.stem
     rows = report["rows"]
     table = "\n\n".join(
         format_table(rs, rs[0]["max_steps"]) for rs in (
@@ -345,7 +361,7 @@ def _main(args) -> dict:
     print(table)
     print(f"command tables checked by {rows[0]['ct_validated_by']}")
     report.update({"agent": policy.source, "theta": policy.theta, "table": table,
-                   "wall_s": time.perf_counter() - t0, "complete": True,
+                   "wall_s": wall_s, "complete": True,
                    "max_steps": rows[0]["max_steps"], "frequency_hz": args.frequency[0]})
     _write_json(json_path, report)
     png = args.out / f"{stem}.png"
@@ -359,7 +375,6 @@ def _main(args) -> dict:
                       f"noise {args.noise}, reset {args.reset_wait_us:g} µs"
                       + (", restless" if args.restless else "") + ")")
     print("wrote " + ", ".join(map(str, written)))
-    return report
 
 
 def _restless_readout(args):

@@ -137,7 +137,8 @@ def test_pace_waits_out_the_device_time_and_the_period():
     # device 20 ms: the deadline is missed, the next step starts when the device is done
     t = time.perf_counter()
     missed, nxt = _pace(t + 0.001, 0.020, 0.0, t, 0.010)
-    assert missed == 1 and nxt == t + 0.021 and time.perf_counter() >= t + 0.021
+    assert missed == 1 and nxt == pytest.approx(t + 0.021, abs=1e-9)
+    assert time.perf_counter() >= nxt
     # a live backend that spent the device time itself is not waited for again
     t = time.perf_counter()
     missed, nxt = _pace(t + 0.001, 0.003, 0.004, t, 0.010)

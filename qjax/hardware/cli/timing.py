@@ -49,7 +49,8 @@ def report(fit: Fit, *, iqm_fixed: tuple[float, float, tuple[float, ...]] | None
            shots: Sequence[int] = PAPER_SHOTS, active_reset_s: float = 5e-6,
            goals_hz: Sequence[float] = (20.0, 50.0), lean_transfer_s: float = 1e-3,
            host_note: str = "given") -> str:
-    """The text that ``python -m qjax.hardware.timing`` prints."""
+    """The text that ``python -m qjax.hardware.timing`` prints (a flat sequence of report
+    lines, longer than a screen on purpose)."""
     m = fit.model
     sc = scenarios(m, active_reset_s=active_reset_s)
     lines = []
@@ -143,7 +144,8 @@ def _budget(ms: float) -> str:
 def plot(fit: Fit, path: str | Path, *, iqm_fixed=None, active_reset_s: float = 5e-6,
          goals_hz: Sequence[float] = (20.0, 50.0), lean_transfer_s: float = 1e-3) -> Path:
     """Two panels: (a) iterations/s vs shots (paper, model, ceilings, what-ifs, goal band);
-    (b) the time budget of one 1024-shot iteration per scenario against the goal rates."""
+    (b) the time budget of one 1024-shot iteration per scenario against the goal rates
+    (a flat sequence of drawing calls, longer than a screen on purpose)."""
     import matplotlib
 
     matplotlib.use("Agg")
