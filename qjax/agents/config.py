@@ -8,7 +8,7 @@ from typing import Any
 
 from qjax import validate
 from qjax.env import CartPoleParams
-from qjax.models import MODEL_NAMES, PQCConfig, make_models
+from qjax.models import ANSATZ_NAMES, MODEL_NAMES, PQCConfig, make_models
 from qjax.quantum.sampling import MAX_N
 
 __all__ = ["TrainConfig"]
@@ -94,6 +94,15 @@ class TrainConfig:
         noise: optional device-noise profile (``qjax.quantum.noise.NoiseProfile``) for the
             hybrid PQC during training; ``None`` = ideal circuit.
         mitigate: invert the readout confusion of ``noise`` (needs ``noise``).
+        block_steps: time steps per update block (the rollout draws a block's random
+            numbers in one call; the update sums its losses block by block). A static
+            field: it changes the random streams, so results depend on it.
+        max_grad_norm: clip each network's gradient to this global L2 norm before Adam
+            (``optax.clip_by_global_norm``); ``None`` (default) = no clipping.
+        entropy_coef: weight β of the entropy bonus, ``L_actor - β mean_k H(π(.|s_k))``;
+            0 (default) = none.
+        ansatz: the hybrid models' circuit, a name of ``qjax.models.ANSATZ_NAMES``
+            (``"paper"``: the paper's circuit; ``"paper"`` only for the classical model).
     """
 
     model: str
@@ -111,12 +120,16 @@ class TrainConfig:
     solve_window: int = 100
     noise: Any = None
     mitigate: bool = False
+    block_steps: int = 50
+    max_grad_norm: float | None = None
+    entropy_coef: float = 0.0
+    ansatz: str = "paper"
 
     def __post_init__(self):
         if self.model not in MODEL_NAMES:
             raise ValueError(f"unknown model {self.model!r}; valid models: "
                              f"{', '.join(MODEL_NAMES)}")
-        for name in ("episodes", "solve_window"):
+        for name in ("episodes", "solve_window", "block_steps"):
             object.__setattr__(self, name, validate.positive_int(getattr(self, name), name,
                                                                  hi=validate.INT32_MAX))
         object.__setattr__(self, "shots", validate.positive_int(self.shots, "shots",
@@ -127,6 +140,11 @@ class TrainConfig:
         for name in ("adam_b1", "adam_b2"):
             object.__setattr__(self, name, validate.in_range(getattr(self, name), name, 0.0,
                                                              1.0, hi_open=True))
+        if self.max_grad_norm is not None:
+            object.__setattr__(self, "max_grad_norm",
+                               validate.positive_float(self.max_grad_norm, "max_grad_norm"))
+        object.__setattr__(self, "entropy_coef",
+                           validate.number(self.entropy_coef, "entropy_coef", lo=0.0))
         if not isinstance(self.normalize_returns, bool):
             raise TypeError(f"normalize_returns must be a bool, got {self.normalize_returns!r}")
         validate.boolean(self.mitigate, "mitigate")
@@ -134,6 +152,10 @@ class TrainConfig:
             raise ValueError("mitigate=True needs a noise profile")
         if self.model == "classical" and self.noise is not None:
             raise ValueError("the classical model has no PQC: noise must be None")
+        if self.ansatz not in ANSATZ_NAMES or (self.model == "classical"
+                                               and self.ansatz != "paper"):
+            raise ValueError(f"ansatz {self.ansatz!r}: valid ansätze for {self.model} are "
+                             f"{', '.join(ANSATZ_NAMES if self.model != 'classical' else ['paper'])}")
         # validates frequency and episode length; the step counter is int32
         validate.integer(self.env_params.max_steps,
                          "steps per episode (round(episode_seconds * frequency_hz))", lo=1,
@@ -160,7 +182,7 @@ class TrainConfig:
 
     def make_models(self):
         """``(actor, critic)`` flax modules of this config."""
-        return make_models(self.model, pqc=self.pqc)
+        return make_models(self.model, pqc=self.pqc, ansatz=self.ansatz)
 
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict:
