@@ -175,7 +175,7 @@ def test_different_run_in_out_dir_is_refused(tmp_path):
     for f in state_dir.rglob("*"):
         if f.is_file() and "arrays" in str(f):
             f.write_bytes(b"garbage")
-    with pytest.raises(CheckpointError, match="corrupted"):
+    with pytest.raises(CheckpointError, match="no intact chunk checkpoint"):
         train(short, [0, 1], out_dir=out, resume=True, progress=False)
     (out / "run.json").write_text("{not json")
     with pytest.raises(CheckpointError, match="corrupted"):
