@@ -45,7 +45,7 @@ def actor_logits(key: jax.Array, actor, actor_params, obs: jax.Array, *, shots=N
         override_pqc: use ``shots``/``noise``/``mitigate`` rather than the module's config.
     """
     if override_pqc and isinstance(actor, HybridActor):
-        theta = actor_params["params"]["theta"]
+        theta = actor.apply(actor_params, method="pqc_theta")
         beta = encode_beta(obs)
         if noise is None and not isinstance(mitigate, bool):
             mitigate = False  # a traced flag over an ideal circuit changes nothing

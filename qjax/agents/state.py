@@ -82,7 +82,7 @@ class EpisodeMetrics(NamedTuple):
     policy entropy ``H(π(.|s_t)) = -Σ_a π log π`` (nats) over the valid steps,
     ``max_abs_logit`` the largest ``|logit|`` of those steps (a softmax saturates as it
     grows: ``π`` of the other action is at most ``1/(1 + e^{|l_0 - l_1|})``), ``theta``
-    the actor's PQC angle θ wrapped to ``[-π, π)`` (radians; NaN for the classical model)
+    the actor's PQC angle θ wrapped to ``(-π, π]`` (radians; NaN for the classical model)
     and ``head_norm`` the global L2 norm of the actor's other parameters (its dense
     layers; all of them for the classical model).
     """

@@ -30,6 +30,7 @@ from qjax.agents.acting import ActorInputs, Collected, CriticInputs, keeps_pqc_e
 from qjax.agents.config import TrainConfig
 from qjax.agents.losses import weighted_actor_loss, weighted_critic_loss, weighted_entropy
 from qjax.agents.state import BlockLayout, EpisodeMetrics, TrainState
+from qjax.quantum.prx import wrap_angle
 
 __all__ = ["ActorBatch", "Grads", "UpdateOptions", "block_grad_sum", "make_update",
            "packed_block_grads", "update_options"]
@@ -242,12 +243,12 @@ def make_update(config: TrainConfig, actor, critic, options: UpdateOptions | Non
 
 
 def actor_diagnostics(actor_params) -> tuple[jax.Array, jax.Array]:
-    """``(θ wrapped to [-π, π), global L2 norm of the other parameters)`` of one actor
+    """``(θ wrapped to (-π, π], global L2 norm of the other parameters)`` of one actor
     (θ NaN without a PQC)."""
     params = dict(actor_params["params"])
     theta = params.pop("theta", None)
     if theta is None:
         theta = jnp.full((), jnp.nan, jnp.float32)
     else:
-        theta = jnp.mod(theta + jnp.pi, 2 * jnp.pi) - jnp.pi
+        theta = wrap_angle(theta)
     return theta, optax.global_norm(params)

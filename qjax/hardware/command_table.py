@@ -57,7 +57,7 @@ OFFLINE_CHECK = "qjax's structural check (amplitudes, phases, indices, fields)"
 
 
 def wrap_degrees(x):
-    """Wrap degrees to (−180, 180]: :func:`qjax.hardware.waveforms.wrap_angle` at 180."""
+    """Wrap degrees to (−180, 180]: :func:`qjax.quantum.prx.wrap_angle` at 180."""
     return wrap_angle(x, 180.0)
 
 

@@ -5,7 +5,7 @@ the programs) and turns each control step's angles into :class:`StepArtifacts`:
 
 1. ``prx_sequence(beta, theta)`` (:mod:`qjax.quantum.prx`, the one PRX decomposition):
    three ``(angle, phase)``.
-2. Wrap angles and phases to (−π, π] (:func:`qjax.hardware.waveforms.wrap_angle`). A rotation by ``x + 2πk`` equals the rotation by ``x``
+2. Wrap angles and phases to (−π, π] (:func:`qjax.quantum.prx.wrap_angle`). A rotation by ``x + 2πk`` equals the rotation by ``x``
    times ``(−1)^k`` (a global phase), so wrapping changes no measurement; it keeps
    ``|A_π · angle/π| ≤ A_π ≤ 1`` for any trained θ.
 3. Amplitudes ``A_π · angle/π``; waveform mode bakes amplitude and phase into three I/Q

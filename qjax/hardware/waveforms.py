@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from qjax.hardware.devices import WAVEFORM_GRANULARITY, WAVEFORM_MIN_LENGTH
+from qjax.quantum.prx import wrap_angle  # the one angle wrap (re-exported for the compiler)
 
 __all__ = [
     "check_waveform",
@@ -36,24 +37,6 @@ __all__ = [
     "gaussian_envelope",
     "wrap_angle",
 ]
-
-def wrap_angle(x, half: float = math.pi):
-    """Wrap to (−half, half]: radians by default, degrees with ``half=180`` (elementwise).
-
-    A rotation by ``x`` and by ``wrap(x)`` differ by a multiple of 2π, i.e. at most a global
-    phase of −1. Python and numpy float scalars take a plain-float path (≈ 10× faster than
-    numpy; the per-step compiler wraps six scalars), arrays an elementwise one.
-    """
-    if isinstance(x, (float, int)) and not isinstance(x, bool):
-        y = half - math.fmod(half - x, 2.0 * half)
-        if y <= -half:
-            y += 2.0 * half
-        elif y > half:
-            y -= 2.0 * half
-        return y
-    x = np.asarray(x, dtype=float)
-    y = half - np.mod(half - x, 2.0 * half)
-    return float(y) if y.ndim == 0 else y
 
 
 def check_waveform_length(n) -> int:
