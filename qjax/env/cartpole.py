@@ -24,6 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from qjax import validate
+
 __all__ = [
     "PAPER_FREQUENCIES_HZ",
     "CartPoleParams",
@@ -59,13 +61,10 @@ _INTEGRATORS = ("euler", "semi-implicit")
 
 
 def _finite_positive(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return v
+    """A finite number > 0 (:mod:`qjax.validate`); 0-d arrays are read as their value."""
+    if isinstance(value, (np.ndarray, jax.Array)) and np.ndim(value) == 0:
+        value = value.item()
+    return validate.positive_float(value, name)
 
 
 #: Fields that fix the program: the episode length (a scan length) and the integrator

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from qjax import validate
 from qjax.hardware.zhinst_plan import (
     CT_MODE_TRANSFERS,
     WAVEFORM_MODE_TRANSFERS,
@@ -86,12 +87,8 @@ _CT_JSON_BYTES = 305  # the three-entry waveform-mode table, compact JSON (StepC
 
 
 def _pos(name: str, value, *, strict: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise TypeError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or value < 0 or (strict and value == 0):
-        raise ValueError(f"{name} must be {'> 0' if strict else '>= 0'} and finite, got {value}")
-    return value
+    """A finite number ``> 0`` (``strict``) or ``>= 0``: :mod:`qjax.validate`'s check."""
+    return validate.number(value, name, lo=0.0, lo_open=strict)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -76,59 +76,6 @@ def _sincos_poly(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     return sign * (r * s), sign * c_
 
 
-def _sincos_exact(x):
-    return jnp.sin(x), jnp.cos(x)
-
-
-def _sincos_any(x):
-    # one branch per call: the exact one only if some element needs it (under vmap the
-    # predicate spans the whole batch, see the vmap rule below, so it stays a branch)
-    big = jnp.any(jnp.abs(x) > _REDUCE_EXACT_ABOVE)
-    return jax.lax.cond(big, lambda v: _sincos_mixed(v), _sincos_poly, x)
-
-
-def _sincos_mixed(x):
-    big = jnp.abs(x) > _REDUCE_EXACT_ABOVE
-    s, c = _sincos_poly(jnp.where(big, 0.0, x))
-    s_big, c_big = _sincos_exact(jnp.where(big, x, 0.0))
-    return jnp.where(big, s_big, s), jnp.where(big, c_big, c)
-
-
-@jax.custom_batching.custom_vmap
-def _sincos_f32(x):
-    return _sincos_any(x)
-
-
-@_sincos_f32.def_vmap
-def _sincos_f32_vmap(axis_size, in_batched, x):
-    del axis_size, in_batched  # elementwise: the batched array is just a bigger input
-    return _sincos_f32(x), (True, True)
-
-
-@jax.custom_vjp
-def _sincos_f32_diff(x):
-    return _sincos_f32(x)
-
-
-def _sincos_fwd(x):
-    s, c = _sincos_f32(x)
-    return (s, c), (x, s, c)
-
-
-def _sincos_bwd(res, g):
-    x, s, c = res
-    g_s, g_c = g
-    big = jnp.abs(x) > _REDUCE_EXACT_ABOVE
-    # the polynomial's own derivative where it was used (what autodiff of it gives);
-    # d sin = cos, d cos = -sin from the outputs where the exact path was
-    _, vjp = jax.vjp(_sincos_poly, jnp.where(big, 0.0, x))
-    (d_poly,) = vjp((g_s, g_c))
-    return (jnp.where(big, g_s * c - g_c * s, d_poly),)
-
-
-_sincos_f32_diff.defvjp(_sincos_fwd, _sincos_bwd)
-
-
 @jax.jit  # one compiled program per shape when called eagerly (inlined under jit)
 def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(sin x, cos x)`` elementwise.
@@ -137,16 +84,21 @@ def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     ``r`` (multiplies, adds and a floor only): 2-5x faster than XLA's ``sin`` plus ``cos``
     on CPU from ~1e4 elements (benchmarks/README.md); absolute error <= 2e-7 for
     ``|x| <= 1e5`` (XLA's: 3e-8; ``tests/quantum/test_circuit.py`` checks it against
-    float64 NumPy). Where some ``|x| > 1e5``, a second branch gives those elements XLA's
-    ``sin``/``cos`` (exact range reduction for every finite float32), so every finite
-    input gives values in [-1, 1]; the branch is chosen per call (per batch under
-    ``vmap``), so inputs in the normal range never pay for it. Differentiable in reverse
-    mode (``grad``/``vjp``). Other dtypes: ``jnp.sin``, ``jnp.cos``.
+    float64 NumPy). Elements with ``|x| > 1e5`` take XLA's ``sin``/``cos`` instead (exact
+    range reduction for every finite float32), so every finite input gives values in
+    [-1, 1]. Differentiable (autodiff of the selected path). Other dtypes: ``jnp.sin``,
+    ``jnp.cos``.
     """
     x = jnp.asarray(x)
     if x.dtype != jnp.float32:
         return jnp.sin(x), jnp.cos(x)
-    return _sincos_f32_diff(x)
+    # selects around the polynomial, not a branch: the polynomial's fused program (and so
+    # every value in the normal range, bit for bit) stays as it is, and XLA's exact sin/cos
+    # fuse into the same kernel (training runs measured no slower). The polynomial sees 0
+    # where |x| is large, so neither its value nor its gradient there is inf or NaN.
+    big = jnp.abs(x) > _REDUCE_EXACT_ABOVE
+    s, c = _sincos_poly(jnp.where(big, 0.0, x))
+    return jnp.where(big, jnp.sin(x), s), jnp.where(big, jnp.cos(x), c)
 
 
 def expval(beta: jax.Array, theta: jax.Array) -> jax.Array:
