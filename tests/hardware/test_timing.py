@@ -176,7 +176,7 @@ def test_cli_prints_table_and_writes_figure(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text('{"transfer_latency_s": "fast"}')
     assert timing_cli.main(["--params", str(bad)]) == 2
-    assert "transfer_latency_s must be a number" in capsys.readouterr().err
+    assert "transfer_latency_s must be a finite number" in capsys.readouterr().err
 
 
 def test_cli_measures_the_host_compile(capsys):
