@@ -28,6 +28,7 @@ import jax
 import numpy as np
 
 from experiments import _cli
+from qjax import validate
 from qjax.agents.ppo import NETWORKS, PPOConfig, solve_record, train_seeds
 from qjax.agents.ppo_stats import solve_summary
 from qjax.env import paper_frequency
@@ -81,6 +82,7 @@ def make_config(network: str, args: argparse.Namespace) -> PPOConfig:
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
+        validate.writable_dir(args.out, "--out")
         configs = {n: make_config(n, args) for n in args.networks}
     except (ValueError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)

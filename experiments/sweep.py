@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments import _cli
+from qjax import validate
 from qjax.agents import CheckpointError, HParams, TrainConfig, check_run_dir, train_batch
 from qjax.agents.ppo_stats import solve_summary
 from qjax.env import paper_frequency
@@ -230,6 +231,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
+        validate.writable_dir(args.out, "--out")
         base = TrainConfig(model=args.model, episodes=args.episodes, shots=args.shots,
                            frequency_hz=paper_frequency(args.frequency),
                            episode_seconds=args.episode_seconds)

@@ -209,3 +209,24 @@ def test_sigkill_mid_run_then_resume_is_bit_identical(tmp_path):
     ref = tmp_path / "ref"
     assert ensemble.main(args + ["--out", str(ref)]) == 0
     assert _returns(out) == _returns(ref)
+
+
+@pytest.mark.parametrize("module, args", [
+    ("experiments.sweep", ["--model", "classical", "--seeds", "2", "--episodes", "2",
+                           "--grid", "lr=0.1"]),
+    ("experiments.ppo", ["--seeds", "1"]),
+])
+def test_new_study_clis_refuse_a_file_valued_out_before_any_work(tmp_path, capsys, module,
+                                                                  args):
+    import importlib
+
+    main = importlib.import_module(module).main
+    target = tmp_path / "a_file"
+    target.write_text("keep me")
+    assert main([*args, "--out", str(target)]) == 2
+    assert main([*args, "--out", str(target / "below")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: --out {target} is a file, not a directory",
+                   f"error: --out {target / 'below'} is not a writable directory "
+                   "(Not a directory)"]
+    assert target.read_text() == "keep me"
