@@ -61,8 +61,11 @@ _INTEGRATORS = ("euler", "semi-implicit")
 
 
 def _finite_positive(name: str, value: Any) -> float:
-    """A finite number > 0 (:mod:`qjax.validate`); 0-d arrays are read as their value."""
-    if isinstance(value, (np.ndarray, jax.Array)) and np.ndim(value) == 0:
+    """A finite number > 0 (:mod:`qjax.validate`); text (a CLI's ``"33"``) and 0-d arrays
+    are read as the number they hold."""
+    if isinstance(value, str):
+        value = validate.parse_float(value, name)
+    elif isinstance(value, (np.ndarray, jax.Array)) and np.ndim(value) == 0:
         value = value.item()
     return validate.positive_float(value, name)
 
