@@ -82,8 +82,8 @@ def make_config(network: str, args: argparse.Namespace) -> PPOConfig:
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        validate.writable_dir(args.out, "--out")
         configs = {n: make_config(n, args) for n in args.networks}
+        validate.writable_dir(args.out, "--out")  # last: a refused flag creates nothing
     except (ValueError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -231,12 +231,12 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        validate.writable_dir(args.out, "--out")
         base = TrainConfig(model=args.model, episodes=args.episodes, shots=args.shots,
                            frequency_hz=paper_frequency(args.frequency),
                            episode_seconds=args.episode_seconds)
         points, configs, seeds = build_batch(base, args.grid, args.seeds)
         check_run_dir(args.out / "checkpoints", configs, seeds)
+        validate.writable_dir(args.out, "--out")  # last: a refused flag creates nothing
     except (ValueError, TypeError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
