@@ -52,12 +52,12 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from qjax import validate
 from qjax.hardware.backend import BACKENDS
 from qjax.hardware.calibration import RESET_WAIT_OPTIMISED_US, Calibration
 from qjax.hardware.command_table import DEFAULT_HEADER_VERSION, HEADER_VERSION_RE
@@ -224,15 +224,7 @@ def main(argv=None) -> dict:
 
 def check_out_dir(path: Path) -> None:
     """Refuse an output location that is not a writable directory (created if missing)."""
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"--out {path} is a file, not a directory")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError as e:
-        raise ValueError(f"--out {path} is not a writable directory "
-                         f"({e.strerror or e})") from None
+    validate.writable_dir(path, "--out")
 
 
 def _dry_run(args, cal: Calibration) -> dict:
