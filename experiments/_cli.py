@@ -160,3 +160,11 @@ def check_memory(configs, n_agents: int) -> None:
                          f"of memory, this machine has {have / 2**30:.1f} GiB: use fewer "
                          "--seeds (or fewer --episodes / steps per episode), or shard the "
                          "seeds over hosts")
+
+
+def add_env_flags(p: argparse.ArgumentParser) -> None:
+    """``--frequency`` and ``--episode-seconds``, the CartPole flags every study shares."""
+    p.add_argument("--frequency", type=positive_float("--frequency"), default=50.0,
+                   help="control frequency in Hz (default 50; 33 means 100/3)")
+    p.add_argument("--episode-seconds", type=positive_float("--episode-seconds"),
+                   default=10.0, help="simulated seconds per episode (default 10)")

@@ -59,10 +59,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="env-steps per agent (default 5e5, PureJaxRL's)")
     p.add_argument("--lr", type=_cli.positive_float("--lr"), default=2.5e-4,
                    help="Adam learning rate (default 2.5e-4, PureJaxRL's)")
-    p.add_argument("--frequency", type=_cli.positive_float("--frequency"), default=50.0,
-                   help="control frequency in Hz (default 50; 33 means 100/3)")
-    p.add_argument("--episode-seconds", type=_cli.positive_float("--episode-seconds"),
-                   default=10.0, help="simulated seconds per episode (default 10)")
+    _cli.add_env_flags(p)
     p.add_argument("--shots", type=_cli.positive_int("--shots"), default=1024,
                    help="shots per circuit for hybrid_ps (default 1024)")
     p.add_argument("--num-steps", type=_cli.positive_int("--num-steps"), default=128,

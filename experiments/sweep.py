@@ -207,10 +207,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="episode cap (default 1500)")
     p.add_argument("--grid", type=parse_grid, action="append", required=True,
                    metavar="KEY=V1,V2,...", help="one grid axis; repeat for more axes")
-    p.add_argument("--frequency", type=_cli.positive_float("--frequency"), default=50.0,
-                   help="control frequency in Hz (default 50; 33 means 100/3)")
-    p.add_argument("--episode-seconds", type=_cli.positive_float("--episode-seconds"),
-                   default=10.0, help="simulated seconds per episode (default 10)")
+    _cli.add_env_flags(p)
     p.add_argument("--shots", type=_cli.positive_int("--shots"), default=1024,
                    help="shots per circuit for hybrid_ps (default 1024)")
     p.add_argument("--chunk", type=_cli.positive_int("--chunk"), default=25,
