@@ -20,7 +20,8 @@ from qjax.hardware import command_table as ct
 from qjax.hardware.backend import Program, StepArtifacts
 from qjax.hardware.waveforms import check_waveform
 
-__all__ = ["check_program", "check_step", "native_words", "serialise_step", "write_dry_run"]
+__all__ = ["check_program", "check_pulse_program", "check_step", "native_words",
+           "serialise_step", "write_dry_run"]
 
 
 def check_program(program: Program) -> None:
@@ -37,6 +38,17 @@ def check_program(program: Program) -> None:
     for k, (i, q) in program.waveforms.items():
         _slot(program, k)
         check_waveform(i, q, length=program.waveform_length, name=f"setup waveform {k}")
+
+
+def check_pulse_program(program: Program, who: str) -> None:
+    """:func:`check_program`, and refuse a program of a circuit on several qubits, which a
+    pulse-level backend (``who``, e.g. ``"the emulator backend"``) cannot play."""
+    from qjax.hardware.compile import pulse_refusal
+
+    check_program(program)
+    why = pulse_refusal(program.circuit, who=who)
+    if why is not None:
+        raise ValueError(why)
 
 
 def _slot(program: Program, k) -> None:
@@ -112,10 +124,14 @@ def write_dry_run(out_dir: str | Path, program: Program, step: StepArtifacts) ->
     put("calibration.json", program.calibration.to_json() + "\n")
     meta = {"mode": program.mode, "shots": program.shots, "reset_wait_us": program.reset_wait_us,
             "sequence": list(program.sequence), "waveform_length": program.waveform_length,
-            "ct_header_version": program.ct_header_version,
-            "beta": np.asarray(step.beta).tolist(), "theta": step.theta,
-            "pulses_angle_phase_rad": [list(p) for p in step.pulses],
-            "upload_bytes": step.upload_bytes, "device_time_s": program.device_time_s}
+            "ct_header_version": program.ct_header_version}
+    if program.circuit is None:  # the paper's PQC
+        meta.update(beta=np.asarray(step.beta).tolist(), theta=step.theta)
+    else:
+        meta.update(circuit=program.circuit.name, inputs=np.asarray(step.beta).tolist(),
+                    weights=np.asarray(step.weights).tolist(), virtual_z_rad=step.virtual_z)
+    meta.update({"pulses_angle_phase_rad": [list(p) for p in step.pulses],
+                 "upload_bytes": step.upload_bytes, "device_time_s": program.device_time_s})
     put("step.json", json.dumps(meta, indent=2) + "\n")
     waves = {**program.waveforms, **step.waveforms}
     for k, (i, q) in sorted(waves.items()):

@@ -18,8 +18,12 @@ Conventions every backend follows:
 - The command table is the JSON-able dict of :mod:`qjax.hardware.command_table`; each shot
   plays ``program.sequence`` (the entry indices, in time order), then reads out, then waits.
 - ``step.pulses`` are the wrapped PRX ``(angle, phase)`` in radians, time order; a backend
-  that builds circuits (IQM's standard stack) uses those and ``beta``/``theta`` instead of
-  the pulse artifacts.
+  that builds circuits (IQM's standard stack) uses those and ``beta``/``theta`` (the paper's
+  PQC) or ``beta``/``weights`` bound into ``program.circuit`` instead of the pulse artifacts.
+- ``program.circuit`` is the :class:`~qjax.quantum.circuits.Circuit` the pulses come from
+  (``None``: the paper's PQC, three pulses). A circuit on several qubits has no pulse program
+  (:class:`~qjax.hardware.compile.GateStepCompiler`: empty sequence and SeqC); only a
+  gate-level backend (``iqm``) runs it, the pulse-level ones refuse it at ``setup``.
 - A backend never silently reuses a previous step's table: ``execute`` either runs this
   step's artifacts or raises.
 
@@ -41,6 +45,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from qjax.hardware.calibration import Calibration
+    from qjax.quantum.circuits import Circuit
 
 __all__ = [
     "BACKENDS",
@@ -78,6 +83,7 @@ class Program:
         ct_header_version: the command-table header version the tables carry.
         ct_validated_by: what checked the program's tables when it was made, in words
             (:func:`qjax.hardware.command_table.validate`'s answer).
+        circuit: the circuit whose steps the program plays (``None``: the paper's PQC).
     """
 
     shots: int
@@ -92,6 +98,7 @@ class Program:
     n_waveform_slots: int = 3
     ct_header_version: str = "0.2"
     ct_validated_by: str = ""
+    circuit: Circuit | None = None
 
     @property
     def shot_time_s(self) -> float:
@@ -112,15 +119,22 @@ class StepArtifacts:
         command_table: the HDAWG command table (JSON-able dict, header + ``table`` list).
         waveforms: waveforms to upload this step, ``{index: (i, q)}`` in [−1, 1] (empty in
             CT mode).
-        beta: ``(3,)`` encoding angles b1, b2, b3 (radians).
-        theta: the trainable angle (radians, as trained, not wrapped).
-        pulses: the three PRX ``(angle, phase)`` in time order, radians, angles wrapped to
-            (−π, π] and phases to (−π, π].
+        beta: the circuit's inputs: for the paper's PQC the ``(3,)`` encoding angles b1, b2,
+            b3 (radians); for ``program.circuit`` its ``(n_inputs,)`` inputs.
+        theta: the paper's trainable angle (radians, as trained, not wrapped); NaN for a
+            ``program.circuit``, whose weights are ``weights``.
+        pulses: the PRX ``(angle, phase)`` in time order, radians, angles wrapped to
+            (−π, π] and phases to (−π, π] (three for the paper's PQC, one for a merged
+            one-qubit circuit, none for a gate-level program).
         compile_s: host time spent turning ``(beta, theta)`` into these artifacts (seconds).
         upload_bytes: bytes a device upload of this step carries (waveform samples as the
             HDAWG's 16-bit I/Q words + the command-table JSON).
         command_table_json: the compact JSON text of ``command_table`` as uploaded (made once
             by the compiler; ``""`` means "serialise ``command_table`` yourself").
+        weights: the ``(n_weights,)`` weights bound into ``program.circuit`` (``None`` for
+            the paper's PQC).
+        virtual_z: the ``Rz`` angle (radians) that follows the pulses, a frame change a Z
+            measurement cannot see.
     """
 
     command_table: dict
@@ -131,6 +145,8 @@ class StepArtifacts:
     compile_s: float = 0.0
     upload_bytes: int = 0
     command_table_json: str = ""
+    weights: np.ndarray | None = None
+    virtual_z: float = 0.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -146,6 +162,8 @@ class ExecResult:
             measured on hardware where the backend can, else the program's model.
         execute_s: host wall time spent inside ``execute`` (seconds, measured).
         info: backend-specific extras (e.g. the emulator's exact P(1), leakage).
+        qubit_ones: for a circuit on several qubits, the shots read as 1 on each qubit
+            (Qiskit's qubit order; ``ones`` is qubit 0's); empty for one qubit.
     """
 
     ones: int
@@ -155,6 +173,7 @@ class ExecResult:
     device_s: float = 0.0
     execute_s: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
+    qubit_ones: tuple[int, ...] = ()
 
     @property
     def p_one(self) -> float:
@@ -165,6 +184,12 @@ class ExecResult:
     def expval(self) -> float:
         """The shot estimate of ⟨Z⟩, ``1 − 2·ones/shots``."""
         return 1.0 - 2.0 * self.ones / self.shots
+
+    @property
+    def expvals(self) -> np.ndarray:
+        """The shot estimates of ``<Z_i>`` of every qubit, ``(n_qubits,)`` (``(1,)`` for one)."""
+        ones = np.asarray(self.qubit_ones or (self.ones,), dtype=float)
+        return 1.0 - 2.0 * ones / self.shots
 
 
 @runtime_checkable

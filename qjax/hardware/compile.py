@@ -1,21 +1,34 @@
-"""Per-step compilation: ``(beta, theta)`` → PRX pulses → waveforms + command table.
+"""Per-step compilation: a circuit bound at the step's inputs → PRX pulses → waveforms +
+command table.
 
-:class:`StepCompiler` holds what is fixed for a run (calibration, mode, the unit DRAG pulse,
-the programs) and turns each control step's angles into :class:`StepArtifacts`:
+:class:`StepCompiler` holds what is fixed for a run (calibration, mode, the circuit, the unit
+DRAG pulse, the programs) and turns each control step's inputs and weights into
+:class:`StepArtifacts`:
 
-1. ``prx_sequence(beta, theta)`` (:mod:`qjax.quantum.prx`, the one PRX decomposition):
-   three ``(angle, phase)``.
-2. Wrap angles and phases to (−π, π] (:func:`qjax.quantum.prx.wrap_angle`). A rotation by ``x + 2πk`` equals the rotation by ``x``
-   times ``(−1)^k`` (a global phase), so wrapping changes no measurement; it keeps
-   ``|A_π · angle/π| ≤ A_π ≤ 1`` for any trained θ.
-3. Amplitudes ``A_π · angle/π``; waveform mode bakes amplitude and phase into three I/Q
-   sample arrays, CT mode writes them into the table's amplitude/phase fields.
+1. PRX pulses and a virtual Z (:func:`circuit_pulses`). The paper's PQC (``circuit=None``;
+   inputs ``beta``, weight ``theta``) keeps its three-pulse decomposition
+   (:func:`qjax.quantum.prx.prx_sequence`, the paper's §2.6). Any other one-qubit
+   :class:`~qjax.quantum.circuits.Circuit` is merged by
+   :func:`qjax.quantum.prx.single_qubit_prx`: all its gates (measured only at the end) are
+   one SU(2) element, so one ``PRX(angle, phase)`` then ``Rz(gamma)``. The pulse count per
+   step is the circuit's (:func:`pulse_count`), and the SeqC program, the command table and
+   the waveform slots follow it.
+2. Wrap angles and phases to (−π, π] (:func:`qjax.quantum.prx.wrap_angle`). A rotation by
+   ``x + 2πk`` equals the rotation by ``x`` times ``(−1)^k`` (a global phase), so wrapping
+   changes no measurement; it keeps ``|A_π · angle/π| ≤ A_π ≤ 1`` for any angle.
+3. Amplitudes ``A_π · angle/π``; waveform mode bakes amplitude and phase into one I/Q sample
+   array per pulse, CT mode writes them into the table's amplitude/phase fields.
 4. The command table, checked (amplitudes in [−1, 1], ≤ 1024 entries, waveform lengths).
 
+The virtual Z is not played: a Z measurement cannot see it (``StepArtifacts.virtual_z``).
+A circuit on several qubits needs two-qubit (CZ: flux) pulses this path does not emit:
+:class:`StepCompiler` refuses it (:func:`pulse_refusal`), and :class:`GateStepCompiler`
+makes the gate-level program a circuit backend (``iqm``) runs instead.
+
 Everything is refused with a clear ``ValueError`` before any artifact exists (NaN angles,
-an amplitude beyond full scale, ...). Steps are cheap numpy (no zhinst calls): the schema
-validation with zhinst-toolkit runs once per program in :meth:`StepCompiler.program` and in
-the tests.
+an amplitude beyond full scale, ...). Steps are cheap numpy (no zhinst calls, no JAX): the
+schema validation with zhinst-toolkit runs once per program in :meth:`StepCompiler.program`
+and in the tests.
 """
 
 from __future__ import annotations
@@ -32,9 +45,12 @@ from qjax.hardware import seqc
 from qjax.hardware.backend import Mode, Program, StepArtifacts
 from qjax.hardware.calibration import Calibration
 from qjax.hardware.waveforms import check_waveform, drag_base, drag_waveforms, wrap_angle
-from qjax.quantum.prx import prx_sequence
+from qjax.quantum.prx import prx_sequence, single_qubit_prx
 
-__all__ = ["BYTES_PER_SAMPLE_PAIR", "StepCompiler", "wrapped_pulses"]
+__all__ = ["BYTES_PER_SAMPLE_PAIR", "GateStepCompiler", "StepCompiler", "circuit_pulses",
+           "pulse_count", "pulse_refusal", "wrapped_pulses"]
+
+PAPER_PULSES = 3  # the paper's PQC: PRX(pi/2, pi/2), PRX(b2, .), PRX(theta, .)
 
 BYTES_PER_SAMPLE_PAIR = 4  # HDAWG native format: interleaved 16-bit I and Q words
 _PI = math.pi
@@ -59,6 +75,63 @@ def _pulses(beta, theta) -> tuple[list[float], list[float]]:
     return [wrap_angle(a) for a, _ in pulses], [wrap_angle(p) for _, p in pulses]
 
 
+def pulse_refusal(circuit, *, who: str = "the PRX pulse compiler",
+                  name: str | None = None) -> str | None:
+    """Why a pulse-level path cannot play ``circuit``, in one line (``None``: it can).
+
+    Args:
+        circuit: a :class:`~qjax.quantum.circuits.Circuit`, or ``None`` (the paper's PQC).
+        who: the path, as the message names it (e.g. ``"the zhinst backend"``).
+        name: the circuit's label in the message (default: its name).
+    """
+    if circuit is None or circuit.n_qubits == 1:
+        return None
+    kinds = sorted({op.kind.upper() for op in circuit.ops if len(op.qubits) > 1})
+    gates = f" and {'/'.join(kinds)} gates (flux pulses are not emitted)" if kinds else ""
+    return (f"{who} drives one qubit with PRX pulses; {name or circuit.name!r} has "
+            f"{circuit.n_qubits} qubits{gates}; use --backend iqm")
+
+
+def pulse_count(circuit) -> int:
+    """PRX pulses per step: 3 for the paper's PQC (``None``), 1 for a one-qubit circuit
+    (merged into one SU(2)).
+
+    Raises:
+        ValueError: a circuit on several qubits (:func:`pulse_refusal`'s message).
+    """
+    why = pulse_refusal(circuit)
+    if why is not None:
+        raise ValueError(why)
+    return PAPER_PULSES if circuit is None else 1
+
+
+def circuit_pulses(circuit, inputs, weights) -> tuple[list[float], list[float], float]:
+    """The wrapped PRX pulses and the virtual Z of ``circuit`` bound at one step.
+
+    Args:
+        circuit: ``None`` (the paper's PQC: ``inputs`` = ``beta (3,)``, ``weights`` =
+            ``theta``) or a one-qubit :class:`~qjax.quantum.circuits.Circuit`
+            (``inputs (n_inputs,)``, ``weights (n_weights,)``).
+    Returns:
+        ``(angles, phases, gamma)``: the pulses in time order (radians, wrapped to
+        (−π, π]) and the ``Rz(gamma)`` that follows them.
+    Raises:
+        ValueError: wrong shapes, non-finite angles, or a circuit on several qubits.
+    """
+    if circuit is None:
+        angles, phases = _pulses(inputs, weights)
+        beta = np.asarray(inputs, dtype=float)
+        return angles, phases, wrap_angle(float(beta[0] + beta[2]))
+    x = np.asarray(inputs, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    if x.shape != (circuit.n_inputs,) or not (np.all(np.isfinite(x))
+                                              and np.all(np.isfinite(w))):
+        raise ValueError(f"circuit {circuit.name!r}: one step takes finite inputs of shape "
+                         f"({circuit.n_inputs},), got {x.tolist()}")
+    angle, phase, gamma = single_qubit_prx(circuit, x, w)  # refuses several qubits
+    return [wrap_angle(float(angle))], [wrap_angle(float(phase))], float(gamma)
+
+
 class StepCompiler:
     """Compiles control steps for one calibration and mode.
 
@@ -69,13 +142,22 @@ class StepCompiler:
         header_version: command-table header version (``"0.2"`` offline; a device's own).
         phase1_offset_deg: CT mode: phase of sine generator 1 relative to 0 (degrees).
         trigger: HDAWG → UHFQA link, ``"trigger"`` or ``"dio"``.
+        circuit: the one-qubit :class:`~qjax.quantum.circuits.Circuit` each step binds
+            (``None``: the paper's PQC). Its pulse count (:func:`pulse_count`) fixes the
+            programs: one command-table entry (and, in waveform mode, one waveform slot) per
+            pulse.
+    Raises:
+        ValueError: a bad mode, or a circuit on several qubits.
     """
 
     def __init__(self, calibration: Calibration | None = None, *, mode: Mode = "waveforms",
                  header_version: str = ct.DEFAULT_HEADER_VERSION,
-                 phase1_offset_deg: float = ct.PHASE1_OFFSET_DEG, trigger: str = "trigger"):
+                 phase1_offset_deg: float = ct.PHASE1_OFFSET_DEG, trigger: str = "trigger",
+                 circuit=None):
         if mode not in ("waveforms", "ct"):
             raise ValueError(f"mode must be 'waveforms' or 'ct', got {mode!r}")
+        self.circuit = circuit
+        self.n_pulses = pulse_count(circuit)
         self.calibration = cal = calibration if calibration is not None else Calibration()
         self.mode: Mode = mode
         self.header_version = header_version
@@ -88,8 +170,9 @@ class StepCompiler:
                        name="pi pulse")
         self.waveform_length = cal.pulse_samples
         self._header_json = json.dumps({"version": header_version}, separators=(",", ":"))
+        n = self.n_pulses
         self._wave_table_json = ct.to_json(ct.command_table(
-            ct.ct_entries([1.0] * 3, [0.0] * 3, mode="waveforms"), header_version=header_version))
+            ct.ct_entries([1.0] * n, [0.0] * n, mode="waveforms"), header_version=header_version))
 
     # ---- once per run ------------------------------------------------------------------------
     def program(self, *, shots: int, reset_wait_us: float | None = None,
@@ -106,7 +189,7 @@ class StepCompiler:
         if not math.isfinite(wait) or wait < 0:
             raise ValueError(f"reset_wait_us must be a finite number >= 0, got {reset_wait_us}")
         p = seqc.seqc_params(cal, shots=shots, reset_wait_us=wait, mode=self.mode,
-                             trigger=self.trigger)
+                             n_pulses=self.n_pulses, trigger=self.trigger)
         waveforms = {}
         if self.mode == "ct":
             waveforms = {0: (self.base_i.copy(), self.base_q.copy())}
@@ -115,11 +198,11 @@ class StepCompiler:
                           uhfqa_seqc=seqc.uhfqa_program(p), calibration=cal,
                           sequence=tuple(range(p.n_pulses)), waveforms=waveforms,
                           waveform_length=p.waveform_length, n_waveform_slots=p.n_waveforms,
-                          ct_header_version=self.header_version)
+                          ct_header_version=self.header_version, circuit=self.circuit)
         by = "nothing (validate_schema=False)"
         if validate_schema is not False:
             schema = validate_schema if isinstance(validate_schema, dict) else None
-            probe = self.compile(np.zeros(3), 0.0)
+            probe = self.compile(*self.zero_step())
             if schema is not None or self.header_version == ct.DEFAULT_HEADER_VERSION:
                 by = ct.validate(probe.command_table, schema)
             else:
@@ -128,11 +211,24 @@ class StepCompiler:
                       "device's, whose schema the zhinst backend checks at setup")
         return dataclasses.replace(program, ct_validated_by=by)
 
+    def zero_step(self) -> tuple[np.ndarray, np.ndarray | float]:
+        """All-zero ``(inputs, weights)`` of one step (a probe for the tables)."""
+        c = self.circuit
+        if c is None:
+            return np.zeros(3), 0.0
+        return np.zeros(c.n_inputs), np.zeros(c.n_weights)
+
     # ---- per control step --------------------------------------------------------------------
     def compile(self, beta, theta) -> StepArtifacts:
-        """``(beta, theta)`` → :class:`StepArtifacts` (timed: ``compile_s``)."""
+        """One step → :class:`StepArtifacts` (timed: ``compile_s``).
+
+        Args:
+            beta: the circuit's inputs (the paper's PQC: ``(3,)`` encoding angles).
+            theta: its weights (the paper's PQC: the angle θ; a circuit: ``(n_weights,)``).
+        """
         t0 = time.perf_counter()
-        angles, phases = _pulses(beta, theta)
+        angles, phases, gamma = circuit_pulses(self.circuit, beta, theta)
+        n = self.n_pulses
         a_pi = self.calibration.pi_amplitude
         amps = [a_pi * a / _PI for a in angles]
         if max(abs(a) for a in amps) > 1.0:
@@ -143,16 +239,16 @@ class StepCompiler:
             peak = max(float(np.abs(wi).max()), float(np.abs(wq).max()))
             if peak > 1.0:
                 raise ValueError(f"waveform peak {peak:.4g} exceeds the AWG full scale 1")
-            waveforms = {0: (wi[0], wq[0]), 1: (wi[1], wq[1]), 2: (wi[2], wq[2])}
+            waveforms = {k: (wi[k], wq[k]) for k in range(n)}
             entries = [{"index": k, "waveform": {"index": k}, "amplitude0": {"value": 1.0},
-                        "amplitude1": {"value": 1.0}} for k in range(3)]
+                        "amplitude1": {"value": 1.0}} for k in range(n)]
             text = self._wave_table_json
-            wave_bytes = 3 * self.waveform_length * BYTES_PER_SAMPLE_PAIR
+            wave_bytes = n * self.waveform_length * BYTES_PER_SAMPLE_PAIR
         else:
             waveforms = {}
             entries, parts = [], []
             off = self.phase1_offset_deg
-            for k in range(3):
+            for k in range(n):
                 a = amps[k]
                 p0 = wrap_angle(phases[k] * _DEG, 180.0)
                 p1 = wrap_angle(p0 + off, 180.0)
@@ -166,8 +262,62 @@ class StepCompiler:
             wave_bytes = 0
         table = {"header": {"version": self.header_version}, "table": entries}
         compile_s = time.perf_counter() - t0
+        paper = self.circuit is None
         return StepArtifacts(command_table=table, waveforms=waveforms,
-                             beta=np.array(beta, dtype=float), theta=float(theta),
+                             beta=np.array(beta, dtype=float),
+                             theta=float(theta) if paper else math.nan,
+                             weights=None if paper else np.array(theta, dtype=float),
                              pulses=tuple(zip(angles, phases, strict=True)),
                              compile_s=compile_s, upload_bytes=wave_bytes + len(text),
-                             command_table_json=text)
+                             command_table_json=text, virtual_z=gamma)
+
+
+class GateStepCompiler:
+    """The gate-level "compiler" of a circuit on several qubits, for a circuit backend
+    (``iqm``): the program has no pulses (empty sequence, empty SeqC), each step only binds
+    ``(inputs, weights)``, which the backend exports (``Circuit.to_qiskit``) and transpiles.
+
+    Args:
+        circuit: the :class:`~qjax.quantum.circuits.Circuit`.
+        calibration: the qubit calibration whose readout and reset wait time each shot.
+        header_version: the (empty) command tables' header version.
+    """
+
+    def __init__(self, circuit, calibration: Calibration | None = None, *,
+                 header_version: str = ct.DEFAULT_HEADER_VERSION, mode: Mode = "waveforms"):
+        self.circuit = circuit
+        self.calibration = calibration if calibration is not None else Calibration()
+        self.header_version = header_version
+        self.mode: Mode = mode
+        self.n_pulses = 0
+        self._table = {"header": {"version": header_version}, "table": []}
+        self._text = ct.to_json(self._table)
+
+    def program(self, *, shots: int, reset_wait_us: float | None = None,
+                validate_schema=None) -> Program:
+        """The pulse-free :class:`Program` (``validate_schema`` is accepted and unused: there
+        is no table to check)."""
+        del validate_schema
+        cal = self.calibration
+        wait = cal.reset_wait_us if reset_wait_us is None else float(reset_wait_us)
+        p = seqc.seqc_params(cal, shots=shots, reset_wait_us=wait)  # validates shots, wait
+        return Program(shots=p.shots, reset_wait_us=p.reset_samples / cal.sample_rate_hz * 1e6,
+                       mode=self.mode, hdawg_seqc="", uhfqa_seqc="", calibration=cal,
+                       sequence=(), waveform_length=p.waveform_length, n_waveform_slots=0,
+                       ct_header_version=self.header_version, circuit=self.circuit,
+                       ct_validated_by="nothing (a gate-level program has no command table)")
+
+    def compile(self, inputs, weights) -> StepArtifacts:
+        """The step's bound inputs and weights (no pulses, an empty table)."""
+        t0 = time.perf_counter()
+        x = np.array(inputs, dtype=float)
+        w = np.array(weights, dtype=float)
+        c = self.circuit
+        if x.shape != (c.n_inputs,) or w.shape != (c.n_weights,) or not (
+                np.all(np.isfinite(x)) and np.all(np.isfinite(w))):
+            raise ValueError(f"circuit {c.name!r}: one step takes finite inputs "
+                             f"({c.n_inputs},) and weights ({c.n_weights},), got {x.shape} "
+                             f"and {w.shape}")
+        return StepArtifacts(command_table=self._table, waveforms={}, beta=x, theta=math.nan,
+                             weights=w, pulses=(), compile_s=time.perf_counter() - t0,
+                             upload_bytes=0, command_table_json=self._text)

@@ -45,7 +45,7 @@ import time
 import numpy as np
 
 from qjax.hardware import command_table as ct
-from qjax.hardware.artifacts import check_program, check_step
+from qjax.hardware.artifacts import check_program, check_pulse_program, check_step
 from qjax.hardware.backend import ExecResult, Program, StepArtifacts
 
 __all__ = [
@@ -262,7 +262,7 @@ class EmulatorBackend:
     def setup(self, program: Program) -> None:
         """Read the program; restart the shot sampler at ``seed`` (each program's counts are
         those of a fresh backend, whatever ran before)."""
-        check_program(program)
+        check_pulse_program(program, "the emulator backend")
         info = parse_hdawg_seqc(program.hdawg_seqc)
         if info.shots != program.shots:
             raise ValueError(f"HDAWG program repeats {info.shots} shots, Program says "
@@ -386,7 +386,8 @@ class AnalyticBackend:
 
     Not an emulator of the artifacts (it reads only ``step.beta`` and ``step.theta``): it is
     the analytic noisy simulator the tests and ``run --backend analytic`` compare the
-    emulated QPU with. Same timings as the emulator (the program's device time).
+    emulated QPU with. Same timings as the emulator (the program's device time). It models
+    the paper's PQC only: a program of another circuit is refused at ``setup``.
 
     Args:
         noise: a :class:`~qjax.quantum.noise.NoiseProfile`, preset name, or ``None``.
@@ -408,6 +409,10 @@ class AnalyticBackend:
     def setup(self, program: Program) -> None:
         """Take the program; restart the draws at ``seed`` (as the emulator does)."""
         check_program(program)
+        if program.circuit is not None:
+            raise ValueError(f"the analytic backend models the paper's PQC "
+                             f"(qjax.quantum.prob_one); circuit {program.circuit.name!r} runs "
+                             "on --backend emulator (one qubit) or iqm")
         self.program = program
         self.rng = np.random.default_rng(self.seed)
 

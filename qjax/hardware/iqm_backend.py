@@ -24,6 +24,14 @@ CPU: ≈ 3 iterations/s), not what a server adds; ``ExecResult.info["iqm_stack_m
 latency model's prediction for the paper's VTT Q5 stack at this shot count (≈ 6.9 s,
 :mod:`qjax.hardware.timing`).
 
+Any other circuit (``program.circuit``, :class:`~qjax.quantum.circuits.Circuit`) is bound at
+the step's ``beta`` (its inputs) and ``weights``: on one qubit ``circuit="prx"`` submits the
+step's merged pulse (one ``r`` gate, the compiled ``PRX``) and ``circuit="gates"`` the bound
+gates (``Circuit.to_qiskit``); on several qubits the bound gates always (the gate-level path:
+CZ stays a native CZ), transpiled onto the target's connectivity (the transpiler picks the
+layout; ``qubit`` is for one-qubit circuits). Its counts give the shots read as 1 per qubit
+(``ExecResult.qubit_ones``).
+
 Seeding: ``IQMFakeBackend.run`` forwards only ``shots`` to its ``AerSimulator``, so a seed
 cannot reach it. With ``seed`` given, the backend validates the circuit with the same
 ``validate_circuit`` and runs the same ``AerSimulator(noise_model=backend.noise_model)``,
@@ -43,7 +51,8 @@ from qjax.hardware.backend import ExecResult, Program, StepArtifacts
 if TYPE_CHECKING:
     from qiskit import QuantumCircuit
 
-__all__ = ["CIRCUITS", "IQMBackend", "IQMBackendError", "build_circuit", "ones_from_counts"]
+__all__ = ["CIRCUITS", "IQMBackend", "IQMBackendError", "build_circuit", "ones_from_counts",
+           "qubit_ones_from_counts", "step_circuit"]
 
 CIRCUITS = ("prx", "gates")
 # the offline fake backends of iqm.qiskit_iqm that ``fake=`` may name (an explicit table: a
@@ -67,6 +76,57 @@ def build_circuit(beta, theta, *, circuit: str = "prx") -> QuantumCircuit:
     if circuit not in CIRCUITS:
         raise ValueError(f"unknown circuit {circuit!r}; valid: {', '.join(CIRCUITS)}")
     return (to_qiskit_prx if circuit == "prx" else to_qiskit)(beta, theta)
+
+
+def step_circuit(program: Program, step: StepArtifacts, *, circuit: str = "prx"
+                 ) -> QuantumCircuit:
+    """The measured Qiskit circuit of one step of ``program``.
+
+    The paper's PQC (``program.circuit is None``): :func:`build_circuit`. A one-qubit
+    circuit: its compiled pulses as ``r`` gates (``circuit="prx"``) or its bound gates
+    (``"gates"``); a circuit on several qubits: its bound gates.
+    """
+    from qiskit import QuantumCircuit
+
+    c = program.circuit
+    if c is None:
+        return build_circuit(step.beta, step.theta, circuit=circuit)
+    if circuit not in CIRCUITS:
+        raise ValueError(f"unknown circuit {circuit!r}; valid: {', '.join(CIRCUITS)}")
+    if c.n_qubits == 1 and circuit == "prx":
+        qc = QuantumCircuit(1, 1, name=f"{c.name}_prx")
+        for angle, phase in step.pulses:
+            qc.r(float(angle), float(phase), 0)
+        qc.measure(0, 0)
+        return qc
+    return c.to_qiskit(step.beta, step.weights)
+
+
+def qubit_ones_from_counts(counts: dict, n_qubits: int, shots: int) -> tuple[int, ...]:
+    """Shots read as 1 on each qubit (Qiskit's order: qubit ``i`` is the bit of weight
+    ``2^i``) from a counts dict over ``n_qubits``-bit strings (binary, spaces allowed, or
+    hex ``0x..``).
+
+    Raises:
+        IQMBackendError: a key that is not such a bitstring, or counts that do not add up
+            to ``shots``.
+    """
+    ones = np.zeros(n_qubits, dtype=np.int64)
+    total = 0
+    for key, n in counts.items():
+        k = str(key).strip().replace(" ", "")
+        try:
+            value = int(k, 16) if k.startswith("0x") else int(k, 2)
+        except ValueError:
+            value = -1
+        if not 0 <= value < 2**n_qubits or (not k.startswith("0x") and len(k) != n_qubits):
+            raise IQMBackendError(f"unexpected measurement outcome {key!r} in counts: the "
+                                  f"circuit measures {n_qubits} qubits")
+        ones += int(n) * ((value >> np.arange(n_qubits)) & 1)
+        total += int(n)
+    if total != shots:
+        raise IQMBackendError(f"counts add up to {total} shots, not {shots}")
+    return tuple(int(v) for v in ones)
 
 
 def ones_from_counts(counts: dict, shots: int) -> int:
@@ -192,13 +252,20 @@ class IQMBackend:
 
     # ---- one step ----------------------------------------------------------------------
     def transpile(self, beta, theta) -> QuantumCircuit:
-        """Build and transpile one circuit for the target, on the chosen qubit."""
+        """Build and transpile one circuit of the paper's PQC for the target, on the chosen
+        qubit."""
+        self._require_setup()
+        return self._transpile(build_circuit(beta, theta, circuit=self.circuit))
+
+    def _transpile(self, qc) -> QuantumCircuit:
         from qiskit import transpile
 
-        self._require_setup()
-        qc = build_circuit(beta, theta, circuit=self.circuit)
+        if qc.num_qubits == 1:
+            where = {"initial_layout": [self._qubit_index]}
+        else:  # the transpiler's layout and routing, reproducibly
+            where = {"seed_transpiler": 0}
         return transpile(qc, self._backend, optimization_level=self.optimization_level,
-                         initial_layout=[self._qubit_index])
+                         **where)
 
     def execute(self, step: StepArtifacts) -> ExecResult:
         """Transpile ``(step.beta, step.theta)``, run ``program.shots`` shots, count the 1s.
@@ -209,7 +276,7 @@ class IQMBackend:
         t0 = time.perf_counter()
         self._require_setup()
         program = self._program
-        tq = self.transpile(step.beta, step.theta)
+        tq = self._transpile(step_circuit(program, step, circuit=self.circuit))
         t1 = time.perf_counter()
         try:
             if self._sim is not None:
@@ -230,7 +297,13 @@ class IQMBackend:
             if len(counts) != 1:
                 raise IQMBackendError(f"expected counts of one circuit, got {len(counts)}")
             counts = counts[0]
-        ones = ones_from_counts(dict(counts), program.shots)
+        n = 1 if program.circuit is None else program.circuit.n_qubits
+        if n == 1:
+            per_qubit: tuple[int, ...] = ()
+            ones = ones_from_counts(dict(counts), program.shots)
+        else:
+            per_qubit = qubit_ones_from_counts(dict(counts), n, program.shots)
+            ones = per_qubit[0]
         self._steps += 1
         t2 = time.perf_counter()
         ops = {k: int(v) for k, v in tq.count_ops().items()}
@@ -240,7 +313,8 @@ class IQMBackend:
             info={"backend": self._backend.name, "qubit": self._qubit_index,
                   "transpile_s": t1 - t0, "run_s": t2 - t1, "ops": ops,
                   "seeded": self._sim is not None,
-                  "iqm_stack_model_s": self._stack_model_s})
+                  "iqm_stack_model_s": self._stack_model_s},
+            qubit_ones=per_qubit)
 
     def _require_setup(self):
         if self._backend is None or self._program is None:

@@ -9,6 +9,12 @@ and is numpy only: the actor's head is evaluated from its arrays (:func:`numpy_h
 plant is :func:`cartpole_step` (Gymnasium's CartPole step in float64; tested equal). JAX
 runs once per episode (the reset's key stream of :func:`qjax.env.reset`).
 
+An agent on another ansatz (:mod:`qjax.models.ansatz`, a ``CircuitActor``) runs the same
+loop through :func:`circuit_policy`: its feature map gives the circuit's inputs, a one-qubit
+circuit compiles to one merged PRX pulse per step (:mod:`qjax.hardware.compile`), a circuit
+on several qubits is bound and run gate by gate (``--backend iqm``), and its ``<Z_i>`` feed
+the head (:func:`circuit_head`).
+
 :func:`run_sweep` runs every backend × shot count and returns the rows (data); the command
 ``python -m qjax.hardware.run`` prints, plots and writes them.
 """
@@ -16,9 +22,11 @@ runs once per episode (the reset's key stream of :func:`qjax.env.reset`).
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections.abc import Callable
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,12 +36,12 @@ import numpy as np
 from qjax.hardware.backend import make_backend
 from qjax.hardware.calibration import Calibration
 from qjax.hardware.command_table import DEFAULT_HEADER_VERSION
-from qjax.hardware.compile import StepCompiler
+from qjax.hardware.compile import GateStepCompiler, StepCompiler, pulse_refusal
 from qjax.hardware.timing import PAPER_IQM_STACK_HZ, PAPER_LOW_LEVEL_HZ, PAPER_SHOTS, program_model
 
-__all__ = ["PAPER_SCORE", "CartPole", "HybridPolicy", "cartpole_step", "default_agent_dir",
-           "default_policy", "load_policy", "numpy_head", "run_episode", "run_sweep",
-           "summarise"]
+__all__ = ["PAPER_SCORE", "CartPole", "HybridPolicy", "cartpole_step", "circuit_head",
+           "circuit_policy", "default_agent_dir", "default_policy", "load_policy", "numpy_head",
+           "paper_inputs", "run_episode", "run_sweep", "summarise"]
 
 PAPER_LOW_LEVEL = dict(zip(PAPER_SHOTS, PAPER_LOW_LEVEL_HZ, strict=True))
 PAPER_IQM_STACK = dict(zip(PAPER_SHOTS, PAPER_IQM_STACK_HZ, strict=True))
@@ -43,19 +51,46 @@ DEFAULT_AGENT_EPISODES = 600
 
 
 # ---------------------------------------------------------------------------- the agent
+def paper_inputs(state: np.ndarray) -> np.ndarray:
+    """The paper's encoding ``β = arctan(ẋ, φ, φ̇)`` of a state ``(x, ẋ, φ, φ̇)``
+    (:func:`qjax.env.encode_beta`), in numpy."""
+    return np.arctan(state[1:])
+
+
 @dataclass(frozen=True, kw_only=True)
 class HybridPolicy:
-    """A hybrid actor split at its PQC: ``theta`` for the circuit, ``head`` for the rest.
+    """A hybrid actor split at its circuit: what the circuit is bound to, and ``head`` for the
+    rest.
 
     Attributes:
-        theta: the actor's trained PQC angle (radians, as trained).
-        head: ``head(z) -> logits (2,)``, numpy (:func:`numpy_head`).
+        theta: the paper's PQC angle (radians, as trained); NaN for another circuit.
+        head: ``head(z) -> logits (2,)``, numpy (:func:`numpy_head`); ``z`` the circuit's
+            ``<Z>`` (a float; ``(n_qubits,)`` for a circuit on several qubits).
         source: where the agent came from (for the report).
+        circuit: the ansatz's :class:`~qjax.quantum.circuits.Circuit` (``None``: the paper's
+            PQC, whose weight is ``theta``).
+        weights: the circuit's trained weights ``(n_weights,)`` (``None`` for the paper's).
+        inputs: ``inputs(state (4,)) -> (n_inputs,)``: the feature map, numpy.
+        ansatz: the ansatz's name (``"paper"``, ...).
     """
 
-    theta: float
+    theta: float = math.nan
     head: Callable[[float], np.ndarray]
     source: dict
+    circuit: Any = None
+    weights: np.ndarray | None = None
+    inputs: Callable[[np.ndarray], np.ndarray] = paper_inputs
+    ansatz: str = "paper"
+
+    @property
+    def circuit_weights(self):
+        """What the compiler binds besides the inputs: ``theta`` or ``weights``."""
+        return self.theta if self.circuit is None else self.weights
+
+    @property
+    def n_outputs(self) -> int:
+        """How many ``<Z_i>`` the head reads."""
+        return 1 if self.circuit is None else self.circuit.n_qubits
 
 
 def numpy_head(actor, variables) -> Callable[[float], np.ndarray]:
@@ -78,6 +113,44 @@ def numpy_head(actor, variables) -> Callable[[float], np.ndarray]:
     return head
 
 
+def circuit_head(ansatz, variables) -> Callable[[Any], np.ndarray]:
+    """``z -> logits (2,)`` of a ``CircuitActor``'s head (observable weights, the repeated
+    dense layer, ReLU, the output layer) in float64 numpy, from its variables; ``z`` is a
+    float for one qubit, ``(n_qubits,)`` otherwise. Equal to ``actor.apply(variables, z,
+    method="head")`` (tested)."""
+    p = {k: v for k, v in variables["params"].items()}
+    f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
+    w_in = f64(p["hidden_layer"]["kernel"]).sum(axis=0)  # (n_qubits, hidden)
+    b_in = f64(p["hidden_layer"]["bias"])
+    w_out, b_out = f64(p["output_layer"]["kernel"]), f64(p["output_layer"]["bias"])
+    scale = f64(p["observable_weights"]) if ansatz.observable_weights else 1.0
+
+    def head(z) -> np.ndarray:
+        return np.maximum((np.atleast_1d(z) * scale) @ w_in + b_in, 0.0) @ w_out + b_out
+
+    return head
+
+
+def circuit_inputs(ansatz, variables) -> Callable[[np.ndarray], np.ndarray]:
+    """The feature map of a ``CircuitActor`` in numpy: ``state (4,) -> (n_inputs,)`` (the
+    reduced state ``(ẋ, φ, φ̇)`` at the ansatz's ``features``, then ``arctan`` or times the
+    trained input scaling)."""
+    index = np.asarray(ansatz.features, dtype=int) + 1  # the reduced state drops x
+    if ansatz.feature_map == "arctan":
+        return lambda state: np.arctan(state[index])
+    scale = np.asarray(variables["params"]["input_scaling"], np.float64)
+    return lambda state: state[index] * scale
+
+
+def circuit_policy(ansatz, variables, source: dict) -> HybridPolicy:
+    """A ``CircuitActor`` on ``ansatz`` (:class:`qjax.models.ansatz.Ansatz`) with
+    ``variables`` as a :class:`HybridPolicy`: its circuit, weights, feature map and head."""
+    return HybridPolicy(head=circuit_head(ansatz, variables), source=source,
+                        circuit=ansatz.circuit, ansatz=ansatz.name,
+                        weights=np.asarray(variables["params"]["weights"], np.float64),
+                        inputs=circuit_inputs(ansatz, variables))
+
+
 def policy_theta(actor, variables) -> float:
     """θ of a hybrid actor (radians), through the module's accessor."""
     return float(np.asarray(actor.apply(variables, method="pqc_theta")))
@@ -86,53 +159,61 @@ def policy_theta(actor, variables) -> float:
 def load_policy(checkpoint_dir, seed: int = 0) -> HybridPolicy:
     """The actor of ``seed`` in a ``qjax.agents`` run directory, as a :class:`HybridPolicy`.
 
+    An agent on the paper's PQC (``HybridActor``) gives ``theta`` and :func:`numpy_head`; one
+    on another ansatz (``CircuitActor``) :func:`circuit_policy`.
+
     Raises:
         ValueError: the checkpoint is not a hybrid agent (the classical one has no PQC).
     """
     from qjax.agents import load_agent
-    from qjax.models import HybridActor
+    from qjax.models import CircuitActor, HybridActor
 
     ck = load_agent(checkpoint_dir, seed)
     actor, _ = ck.config.make_models()
+    source = {"checkpoint": str(checkpoint_dir), "seed": int(seed), "model": ck.config.model,
+              "train_frequency_hz": ck.config.frequency_hz,
+              "solved_episode": ck.solved_episode}
+    if isinstance(actor, CircuitActor):
+        return circuit_policy(actor.ansatz, ck.actor_params,
+                              {**source, "ansatz": actor.ansatz.name})
     if not isinstance(actor, HybridActor):
         raise ValueError(  # noqa: TRY004 - a wrong checkpoint is a bad value
             f"checkpoint {checkpoint_dir} seed {seed} is a {ck.config.model} agent; "
             "the hardware path runs hybrid agents only")
     return HybridPolicy(theta=policy_theta(actor, ck.actor_params),
-                        head=numpy_head(actor, ck.actor_params),
-                        source={"checkpoint": str(checkpoint_dir), "seed": int(seed),
-                                "model": ck.config.model,
-                                "train_frequency_hz": ck.config.frequency_hz,
-                                "solved_episode": ck.solved_episode})
+                        head=numpy_head(actor, ck.actor_params), source=source)
 
 
-def default_agent_dir() -> Path:
-    """``$QJAX_CACHE_DIR/hardware_agent`` (default ``~/.cache/qjax/hardware_agent``)."""
+def default_agent_dir(ansatz: str = "paper") -> Path:
+    """``$QJAX_CACHE_DIR/hardware_agent`` (default ``~/.cache/qjax/hardware_agent``), with
+    ``_<ansatz>`` appended for an ansatz other than the paper's."""
     root = os.environ.get("QJAX_CACHE_DIR") or Path.home() / ".cache" / "qjax"
-    return Path(root) / "hardware_agent"
+    return Path(root) / ("hardware_agent" if ansatz == "paper" else f"hardware_agent_{ansatz}")
 
 
-def default_policy(*, progress: bool = True,
-                   log: Callable[[str], None] = lambda _: None) -> HybridPolicy:
-    """The cached small ``hybrid_exact`` agent; trained once (≈ 10–60 s on a CPU) if missing.
+def default_policy(*, progress: bool = True, log: Callable[[str], None] = lambda _: None,
+                   ansatz: str = "paper") -> HybridPolicy:
+    """The cached small ``hybrid_exact`` agent on ``ansatz``; trained once if missing
+    (the paper's: ≈ 10–60 s on a CPU).
 
     Four seeds train for at most 600 episodes; the first to solve is kept (else the one with
     the best last-100 mean return). ``log`` receives what happens, in one line each.
     """
     from qjax.agents import CheckpointError, TrainConfig, train
 
-    out = default_agent_dir()
+    out = default_agent_dir(ansatz)
     meta_path = out / "hardware_agent.json"
     if meta_path.is_file():
         try:
             seed = json.loads(meta_path.read_text())["seed"]
             pol = load_policy(out, seed)
-            return HybridPolicy(theta=pol.theta, head=pol.head,
-                                source={**pol.source, "cached": True})
+            if pol.ansatz != ansatz:
+                raise ValueError(f"it is an agent on ansatz {pol.ansatz!r}")
+            return dataclasses.replace(pol, source={**pol.source, "cached": True})
         except (CheckpointError, KeyError, ValueError, json.JSONDecodeError) as e:
             log(f"cached agent in {out} unusable ({e}); training a new one")
-    config = TrainConfig(model="hybrid_exact", episodes=DEFAULT_AGENT_EPISODES)
-    log(f"no --checkpoint: training a small hybrid agent once (seeds "
+    config = TrainConfig(model="hybrid_exact", episodes=DEFAULT_AGENT_EPISODES, ansatz=ansatz)
+    log(f"no --checkpoint: training a small hybrid agent on ansatz {ansatz!r} once (seeds "
         f"{list(DEFAULT_AGENT_SEEDS)}, at most {config.episodes} episodes) into {out}")
     if out.exists():
         import shutil
@@ -161,10 +242,10 @@ class CartPole:
     params: Any
 
     @classmethod
-    def at(cls, frequency_hz: float) -> CartPole:
+    def at(cls, frequency_hz: float, episode_seconds: float = 10.0) -> CartPole:
         from qjax.env import CartPoleParams
 
-        return cls(CartPoleParams(frequency_hz=frequency_hz))
+        return cls(CartPoleParams(frequency_hz=frequency_hz, episode_seconds=episode_seconds))
 
     @property
     def max_steps(self) -> int:
@@ -235,19 +316,21 @@ def run_episode(*, policy: HybridPolicy, compiler: StepCompiler, backend, plant:
     from qjax.hardware.artifacts import serialise_step
 
     state = plant.reset(key)
+    weights, several = policy.circuit_weights, policy.n_outputs > 1
     host, loop, dev, nbytes, stack_model = [], [], [], [], []
     missed_steps: list[int] = []
     steps = 0
     t_next = time.perf_counter()
     for _ in range(plant.max_steps):
         t0 = time.perf_counter()
-        beta = np.arctan(state[1:])  # features: drop x (qjax.env.encode_beta)
-        artifacts = compiler.compile(beta, policy.theta)
+        x = policy.inputs(state)  # the feature map (the paper's: arctan, x dropped)
+        artifacts = compiler.compile(x, weights)
         serialise_step(artifacts)  # what a live backend uploads (bytes as the device wants)
         t2 = time.perf_counter()
         result = backend.execute(artifacts)
         t3 = time.perf_counter()
-        logits = policy.head(result.expval if readout is None else readout(result))
+        z = result.expvals if several else result.expval
+        logits = policy.head(z if readout is None else readout(result))
         if sample_actions:
             p = np.exp(logits - logits.max())
             action = int(rng.random() < p[1] / p.sum())
@@ -303,7 +386,8 @@ def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration:
               header_version: str = DEFAULT_HEADER_VERSION, realtime: bool = False,
               readout: Callable[[str, Any], Callable | None] | None = None,
               on_episode: Callable[[str, int, int, dict], None] | None = None,
-              on_row: Callable[[dict], None] | None = None) -> dict:
+              on_row: Callable[[dict], None] | None = None, circuit=None,
+              episode_seconds: float = 10.0) -> dict:
     """Every backend × shot count: ``episodes`` episodes each (same env seeds throughout).
 
     One backend object per name serves all shot counts (a live backend keeps its connection;
@@ -321,13 +405,23 @@ def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration:
         on_episode: ``(backend, shots, episode, result)`` after each episode.
         on_row: each row as soon as its shot count is done (a caller writes it at once, so a
             later failure keeps what was measured).
+        circuit: the agent's :class:`~qjax.quantum.circuits.Circuit` (``None``: the paper's
+            PQC): one qubit compiles to PRX pulses (:class:`StepCompiler`), several to a
+            gate-level program (:class:`GateStepCompiler`, for ``iqm``; the pulse-level
+            backends refuse it at setup, before any training).
+        episode_seconds: simulated time of a full episode (``max_steps = round(T f)``).
     Returns:
         ``{"rows": [...], "policy": HybridPolicy}``; a row is :func:`summarise`'s.
     """
     import jax
 
-    plant = CartPole.at(frequency_hz)
-    compiler = StepCompiler(calibration, mode=mode, header_version=header_version)
+    plant = CartPole.at(frequency_hz, episode_seconds)
+    if pulse_refusal(circuit) is None:
+        compiler = StepCompiler(calibration, mode=mode, header_version=header_version,
+                                circuit=circuit)
+    else:
+        compiler = GateStepCompiler(circuit, calibration, header_version=header_version,
+                                    mode=mode)
     programs = {shots: compiler.program(shots=shots, reset_wait_us=reset_wait_us)
                 for shots in shots_list}
     made: dict = {}
@@ -339,6 +433,9 @@ def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration:
             be.setup(programs[shots_list[0]])
         if callable(policy):
             policy = policy()
+        if policy.circuit != circuit:
+            raise ValueError(f"the agent's circuit ({policy.ansatz}) is not the one the run "
+                             f"was compiled for ({'paper' if circuit is None else circuit.name})")
         for name, backend in made.items():
             for i, shots in enumerate(shots_list):
                 if i > 0:

@@ -18,6 +18,14 @@ or transfer-matrix run); without it a small ``hybrid_exact`` agent is trained on
 the first to solve is kept) and cached under ``$QJAX_CACHE_DIR`` (default
 ``~/.cache/qjax``)``/hardware_agent``, so the bare command works on a fresh clone.
 
+Ansatz: ``--ansatz NAME`` (:data:`qjax.models.ansatz.ANSATZ_NAMES`; default ``paper``, or
+the checkpoint's) runs an agent on that circuit: without ``--checkpoint`` one is trained once
+and cached under ``hardware_agent_NAME``. A one-qubit ansatz (``reupload``) compiles per step
+to one merged PRX pulse plus a virtual Z, and runs on every backend but ``analytic`` (which
+models the paper's PQC); one on several qubits (``hsiao``, ``skolik``) runs only on ``--backend
+iqm`` (bound, exported to Qiskit, transpiled to the target's natives): the pulse-level
+backends and ``--dry-run`` refuse it in one line before any work.
+
 Actions are greedy (arg-max of the logits): at inference the paper evaluates a fixed
 policy, and greedy actions make the score depend only on the circuit's shot noise. The
 sampled policy is ``--sample-actions``.
@@ -65,6 +73,7 @@ from qjax.hardware.iqm_backend import IQMBackendError
 from qjax.hardware.loop import default_agent_dir, default_policy, load_policy, run_sweep
 from qjax.hardware.timing import PAPER_SHOTS
 from qjax.hardware.zhinst_backend import ZhinstError
+from qjax.models.ansatz import ANSATZ_NAMES
 
 __all__ = ["backend_kwargs", "main", "parse_args"]
 
@@ -97,6 +106,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--shots", type=int, nargs="+", default=list(PAPER_SHOTS),
                    help="shots per control step, one row each (default: 128 256 512 1024)")
     p.add_argument("--episodes", type=int, default=10, help="episodes per shot count")
+    p.add_argument("--ansatz", choices=ANSATZ_NAMES, help="the agent's circuit "
+                   "(qjax.models.ansatz; default: the checkpoint's, else paper)")
+    p.add_argument("--episode-seconds", type=float, default=10.0,
+                   help="simulated time of a full episode (default 10: 500 steps at 50 Hz)")
     p.add_argument("--frequency", type=float, nargs="+", default=[50.0],
                    help="control frequency (Hz); several: one sweep each (with --realtime, "
                    "the highest that still balances is reported)")
@@ -174,6 +187,8 @@ def parse_args(argv=None) -> argparse.Namespace:
             p.error(f"--backend-opt takes KEY=VALUE, got {opt!r}")
         if key in CODE_ARGUMENTS:
             p.error(f"--backend-opt {key} takes code, not text: pass it from Python")
+    if not (math.isfinite(args.episode_seconds) and args.episode_seconds > 0):
+        p.error(f"--episode-seconds must be > 0 and finite, got {args.episode_seconds}")
     if any(not (math.isfinite(f) and f > 0) for f in args.frequency):
         p.error(f"--frequency must be > 0 and finite, got {args.frequency}")
     if not HEADER_VERSION_RE.match(args.header_version):
@@ -227,31 +242,41 @@ def check_out_dir(path: Path) -> None:
     validate.writable_dir(path, "--out")
 
 
-def _dry_run(args, cal: Calibration) -> dict:
+def _dry_run(args, cal: Calibration, ansatz: str, circuit, policy) -> dict:
     """The programs and one representative step (the run's agent at the first episode's
-    initial state; θ = 0, said so, without a checkpoint or a cached agent)."""
+    initial state; θ = 0 (or zero weights and unit input scalings), said so, without a
+    checkpoint or a cached agent)."""
     import jax
 
     from qjax.hardware.artifacts import write_dry_run
     from qjax.hardware.compile import StepCompiler
     from qjax.hardware.loop import CartPole
 
-    comp = StepCompiler(cal, mode=args.mode, header_version=args.header_version)
+    comp = StepCompiler(cal, mode=args.mode, header_version=args.header_version,
+                        circuit=circuit)
     program = comp.program(shots=args.shots[0], reset_wait_us=args.reset_wait_us)
     print(f"command table checked by {program.ct_validated_by}", file=sys.stderr)
-    if args.checkpoint:
-        theta = load_policy(args.checkpoint, args.seed).theta
-    else:
-        meta = default_agent_dir() / "hardware_agent.json"
+    if policy is None:
+        meta = default_agent_dir(ansatz) / "hardware_agent.json"
         try:
-            theta = load_policy(meta.parent, json.loads(meta.read_text())["seed"]).theta
+            policy = load_policy(meta.parent, json.loads(meta.read_text())["seed"])
         except (OSError, KeyError, ValueError):
-            print("dry run: no --checkpoint and no cached agent; the step uses theta = 0",
-                  file=sys.stderr)
-            theta = 0.0
+            print("dry run: no --checkpoint and no cached agent; the step uses "
+                  + ("theta = 0" if circuit is None else "zero weights (and unit input "
+                     "scalings)"), file=sys.stderr)
     key = jax.random.split(jax.random.fold_in(jax.random.key(args.seed_env), 0))[0]
     obs = CartPole.at(args.frequency[0]).reset(key)
-    step = comp.compile(np.arctan(obs[1:]), theta)
+    if policy is not None and policy.circuit == circuit:
+        step = comp.compile(policy.inputs(obs), policy.circuit_weights)
+    elif circuit is None:
+        step = comp.compile(np.arctan(obs[1:]), 0.0)
+    else:
+        from qjax.models.ansatz import make_ansatz
+
+        a = make_ansatz(ansatz)
+        s = obs[1:][np.asarray(a.features)]
+        step = comp.compile(np.arctan(s) if a.feature_map == "arctan" else s,
+                            np.zeros(circuit.n_weights))
     files = write_dry_run(args.dry_run, program, step)
     for f in files:
         print(f)
@@ -284,24 +309,59 @@ def _reset_wait(args, cal: Calibration) -> dict | None:
     return auto
 
 
+def run_circuit(args, checkpoint_policy):
+    """``(ansatz name, circuit)`` of the run (``circuit`` ``None`` for the paper's PQC), after
+    refusing what cannot run it: an ``--ansatz`` that contradicts the checkpoint's, and a
+    circuit on several qubits on a pulse-level backend or in a dry run (one line each)."""
+    given = checkpoint_policy.ansatz if checkpoint_policy is not None else None
+    if given is not None and args.ansatz not in (None, given):
+        raise ValueError(f"--ansatz {args.ansatz}: the checkpoint's agent is on ansatz "
+                         f"{given!r}")
+    name = given or args.ansatz or "paper"
+    if name == "paper":
+        return name, None
+    from qjax.hardware.compile import pulse_refusal
+    from qjax.models.ansatz import make_ansatz
+
+    circuit = (checkpoint_policy.circuit if checkpoint_policy is not None
+               else make_ansatz(name).circuit)
+    for who in ["dry-run"] if args.dry_run else args.backend:
+        if who == "iqm":
+            continue
+        why = pulse_refusal(circuit, name=name, who=(
+            "--dry-run writes a pulse program that" if who == "dry-run"
+            else f"the {who} backend"))
+        if why is not None:
+            raise ValueError(why)
+        if who == "analytic":
+            raise ValueError(f"the analytic backend models the paper's PQC "
+                             f"(qjax.quantum.prob_one); ansatz {name!r} runs on --backend "
+                             "emulator, zhinst or iqm")
+    return name, circuit
+
+
 def _main(args) -> dict:
     try:
         cal = Calibration.load(args.calibration) if args.calibration else Calibration.vtt_q5()
     except TypeError as e:  # a field of the wrong type: the file's fault, not a bug
         raise ValueError(f"calibration {args.calibration}: {e}") from None
+    # a checkpoint is read first (a bad one fails before any instrument is touched); the
+    # default agent is trained, if it must be, only once the backends are up
+    checkpoint = load_policy(args.checkpoint, args.seed) if args.checkpoint else None
+    ansatz, circuit = run_circuit(args, checkpoint)
     auto = _reset_wait(args, cal)
     if args.dry_run:
         check_out_dir(args.dry_run)
-        return _dry_run(args, cal)
+        return _dry_run(args, cal, ansatz, circuit, checkpoint)
     check_out_dir(args.out)
-    # a checkpoint is read first (a bad one fails before any instrument is touched); the
-    # default agent is trained, if it must be, only once the backends are up
     log = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
-    policy = load_policy(args.checkpoint, args.seed) if args.checkpoint \
-        else (lambda: default_policy(progress=not args.quiet,
+    policy = checkpoint if checkpoint is not None \
+        else (lambda: default_policy(progress=not args.quiet, ansatz=ansatz,
                                      log=lambda m: print(m, file=sys.stderr)))
-    stem = f"hardware_{args.mode}" + ("_realtime" if args.realtime else "")
+    stem = (f"hardware_{args.mode}" + ("" if ansatz == "paper" else f"_{ansatz}")
+            + ("_realtime" if args.realtime else ""))
     report = {
+        "ansatz": ansatz, "episode_seconds": args.episode_seconds,
         "calibration": cal.to_dict(), "mode": args.mode, "noise": args.noise,
         "frequencies_hz": args.frequency, "reset_wait_us": args.reset_wait_us,
         "reset_wait_auto": auto, "restless": args.restless,
@@ -330,7 +390,8 @@ def _main(args) -> dict:
                         env_seed=args.seed_env, shot_seed=args.seed_shots,
                         sample_actions=args.sample_actions, header_version=args.header_version,
                         realtime=args.realtime, readout=_restless_readout(args),
-                        on_episode=on_episode, on_row=on_row)
+                        on_episode=on_episode, on_row=on_row, circuit=circuit,
+                        episode_seconds=args.episode_seconds)
         policy = res["policy"]
         for msg in res["close_errors"]:
             print(f"warning: {msg}", file=sys.stderr)
@@ -352,13 +413,17 @@ def _finish(args, report: dict, json_path: Path, policy, wall_s: float) -> None:
         table += "\n\n" + format_realtime(rows)
     print(table)
     print(f"command tables checked by {rows[0]['ct_validated_by']}")
-    report.update({"agent": policy.source, "theta": policy.theta, "table": table,
+    weights = None if policy.weights is None else np.asarray(policy.weights).tolist()
+    report.update({"agent": policy.source, "table": table, "weights": weights,
+                   "theta": policy.theta if policy.circuit is None else None,
                    "wall_s": wall_s, "complete": True,
                    "max_steps": rows[0]["max_steps"], "frequency_hz": args.frequency[0]})
     _write_json(json_path, report)
     png = args.out / f"{stem}.png"
     plot([r for r in rows if r["frequency_hz"] == args.frequency[0]], png,
-         f"qjax hardware path ({args.mode} mode, {'+'.join(args.backend)}, noise {args.noise}, "
+         "qjax hardware path (" + ("" if report["ansatz"] == "paper" else
+                                   f"ansatz {report['ansatz']}, ")
+         + f"{args.mode} mode, {'+'.join(args.backend)}, noise {args.noise}, "
          f"{args.frequency[0]:g} Hz, reset {args.reset_wait_us:g} µs)")
     written = [json_path, png]
     if args.realtime:

@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from qjax.hardware.artifacts import check_program
+from qjax.hardware.artifacts import check_pulse_program
 from qjax.hardware.backend import ExecResult, Program, StepArtifacts
 from qjax.hardware.zhinst_plan import (  # noqa: F401 - the plans are part of this API
     CT_MODE_TRANSFERS,
@@ -254,11 +254,11 @@ class ZhinstBackend:
         Raises:
             ZhinstConnectionError, ZhinstDeviceError, ZhinstSchemaError, ZhinstError.
         """
+        check_pulse_program(program, "the zhinst backend")
         cfg = self.config
         if cfg.hdawg is None or cfg.uhfqa is None:
             raise ZhinstDeviceError("the zhinst backend needs both serials: --hdawg dev8xxx "
                                     "--uhfqa dev2xxx")
-        check_program(program)
         previous, self._program = self._program, None
         self._failed = "setup did not complete"
         if self._session is not None and previous is not None:
