@@ -88,7 +88,7 @@ def pulse_refusal(circuit, *, who: str = "the PRX pulse compiler",
         return None
     kinds = sorted({op.kind.upper() for op in circuit.ops if len(op.qubits) > 1})
     gates = f" and {'/'.join(kinds)} gates (flux pulses are not emitted)" if kinds else ""
-    return (f"{who} drives one qubit with PRX pulses; {name or circuit.name!r} has "
+    return (f"{who} drives one qubit with PRX pulses; {name or repr(circuit.name)} has "
             f"{circuit.n_qubits} qubits{gates}; use --backend iqm")
 
 

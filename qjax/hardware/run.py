@@ -328,7 +328,7 @@ def run_circuit(args, checkpoint_policy):
     for who in ["dry-run"] if args.dry_run else args.backend:
         if who == "iqm":
             continue
-        why = pulse_refusal(circuit, name=name, who=(
+        why = pulse_refusal(circuit, name=f"ansatz {name!r}", who=(
             "--dry-run writes a pulse program that" if who == "dry-run"
             else f"the {who} backend"))
         if why is not None:
