@@ -1,7 +1,7 @@
 """Host-side hardware path (numpy, no jit): the paper's low-latency inference (§2.6).
 
 From ``(beta, theta)`` to what a Zurich Instruments HDAWG + UHFQA plays: three PRX pulses
-(:func:`prx_sequence`), IQM-style DRAG waveforms (:mod:`~qjax.hardware.waveforms`), the
+(:func:`prx_sequence`; any other one-qubit circuit: one merged PRX pulse and a virtual Z), IQM-style DRAG waveforms (:mod:`~qjax.hardware.waveforms`), the
 HDAWG command table (:mod:`~qjax.hardware.command_table`), the fixed SeqC programs
 (:mod:`~qjax.hardware.seqc`), the per-step compiler (:mod:`~qjax.hardware.compile`), the
 backend interface (:mod:`~qjax.hardware.backend`) with a pulse-level emulated QPU
@@ -24,7 +24,7 @@ from qjax.hardware.calibration import (
     Calibration,
 )
 from qjax.hardware.command_table import validate as validate_command_table
-from qjax.hardware.compile import StepCompiler
+from qjax.hardware.compile import GateStepCompiler, StepCompiler, make_compiler
 from qjax.hardware.emulator import AnalyticBackend, EmulatorBackend
 from qjax.hardware.seqc import hdawg_program, uhfqa_program
 from qjax.hardware.waveforms import drag_base, drag_waveform, gaussian_envelope, wrap_angle
@@ -39,6 +39,7 @@ __all__ = [
     "Calibration",
     "EmulatorBackend",
     "ExecResult",
+    "GateStepCompiler",
     "Program",
     "StepArtifacts",
     "StepCompiler",
@@ -48,6 +49,7 @@ __all__ = [
     "gaussian_envelope",
     "hdawg_program",
     "make_backend",
+    "make_compiler",
     "prx_sequence",
     "register_backend",
     "uhfqa_program",

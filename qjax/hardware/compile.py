@@ -48,7 +48,7 @@ from qjax.hardware.waveforms import check_waveform, drag_base, drag_waveforms, w
 from qjax.quantum.prx import prx_sequence, single_qubit_prx
 
 __all__ = ["BYTES_PER_SAMPLE_PAIR", "GateStepCompiler", "StepCompiler", "circuit_pulses",
-           "pulse_count", "pulse_refusal", "wrapped_pulses"]
+           "make_compiler", "pulse_count", "pulse_refusal", "wrapped_pulses"]
 
 PAPER_PULSES = 3  # the paper's PQC: PRX(pi/2, pi/2), PRX(b2, .), PRX(theta, .)
 
@@ -321,3 +321,13 @@ class GateStepCompiler:
         return StepArtifacts(command_table=self._table, waveforms={}, beta=x, theta=math.nan,
                              weights=w, pulses=(), compile_s=time.perf_counter() - t0,
                              upload_bytes=0, command_table_json=self._text)
+
+
+def make_compiler(calibration: Calibration | None = None, *, mode: Mode = "waveforms",
+                  header_version: str = ct.DEFAULT_HEADER_VERSION, circuit=None):
+    """The compiler of a run's circuit: :class:`StepCompiler` for the paper's PQC (``None``)
+    and one-qubit circuits, :class:`GateStepCompiler` for circuits on several qubits."""
+    if pulse_refusal(circuit) is None:
+        return StepCompiler(calibration, mode=mode, header_version=header_version,
+                            circuit=circuit)
+    return GateStepCompiler(circuit, calibration, header_version=header_version, mode=mode)

@@ -21,12 +21,12 @@ the head (:func:`circuit_head`).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import time
 from collections.abc import Callable
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,7 +36,7 @@ import numpy as np
 from qjax.hardware.backend import make_backend
 from qjax.hardware.calibration import Calibration
 from qjax.hardware.command_table import DEFAULT_HEADER_VERSION
-from qjax.hardware.compile import GateStepCompiler, StepCompiler, pulse_refusal
+from qjax.hardware.compile import StepCompiler, make_compiler
 from qjax.hardware.timing import PAPER_IQM_STACK_HZ, PAPER_LOW_LEVEL_HZ, PAPER_SHOTS, program_model
 
 __all__ = ["PAPER_SCORE", "CartPole", "HybridPolicy", "cartpole_step", "circuit_head",
@@ -118,12 +118,13 @@ def circuit_head(ansatz, variables) -> Callable[[Any], np.ndarray]:
     dense layer, ReLU, the output layer) in float64 numpy, from its variables; ``z`` is a
     float for one qubit, ``(n_qubits,)`` otherwise. Equal to ``actor.apply(variables, z,
     method="head")`` (tested)."""
-    p = {k: v for k, v in variables["params"].items()}
-    f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
-    w_in = f64(p["hidden_layer"]["kernel"]).sum(axis=0)  # (n_qubits, hidden)
-    b_in = f64(p["hidden_layer"]["bias"])
-    w_out, b_out = f64(p["output_layer"]["kernel"]), f64(p["output_layer"]["bias"])
-    scale = f64(p["observable_weights"]) if ansatz.observable_weights else 1.0
+    import jax
+
+    p = jax.tree.map(lambda a: np.asarray(a, np.float64), dict(variables["params"]))
+    w_in = p["hidden_layer"]["kernel"].sum(axis=0)  # (repeat, n, hidden) -> (n_qubits, hidden)
+    b_in = p["hidden_layer"]["bias"]
+    w_out, b_out = p["output_layer"]["kernel"], p["output_layer"]["bias"]
+    scale = p["observable_weights"] if ansatz.observable_weights else 1.0
 
     def head(z) -> np.ndarray:
         return np.maximum((np.atleast_1d(z) * scale) @ w_in + b_in, 0.0) @ w_out + b_out
@@ -416,12 +417,8 @@ def run_sweep(*, policy: HybridPolicy | Callable[[], HybridPolicy], calibration:
     import jax
 
     plant = CartPole.at(frequency_hz, episode_seconds)
-    if pulse_refusal(circuit) is None:
-        compiler = StepCompiler(calibration, mode=mode, header_version=header_version,
-                                circuit=circuit)
-    else:
-        compiler = GateStepCompiler(circuit, calibration, header_version=header_version,
-                                    mode=mode)
+    compiler = make_compiler(calibration, mode=mode, header_version=header_version,
+                             circuit=circuit)
     programs = {shots: compiler.program(shots=shots, reset_wait_us=reset_wait_us)
                 for shots in shots_list}
     made: dict = {}

@@ -166,11 +166,11 @@ class StepTraffic:
     @classmethod
     def waveform_mode(cls, *, pulse_samples: int = 288,
                       command_table_bytes: int = _CT_JSON_BYTES,
-                      plan: str = "sequential") -> StepTraffic:
-        """The paper's path: three new I/Q waveforms and a new command table per step, with
-        the round trips of the zhinst backend's ``plan`` (``"sequential"``: the paper's
-        loop, what Table 2 is fitted with; ``"lean"``: two)."""
-        return cls(waveform_bytes=_PULSES * pulse_samples * _RAW_BYTES_PER_SAMPLE_PAIR,
+                      plan: str = "sequential", n_pulses: int = _PULSES) -> StepTraffic:
+        """The paper's path: new I/Q waveforms (three; ``n_pulses`` for another circuit) and
+        a new command table per step, with the round trips of the zhinst backend's ``plan``
+        (``"sequential"``: the paper's loop, what Table 2 is fitted with; ``"lean"``: two)."""
+        return cls(waveform_bytes=n_pulses * pulse_samples * _RAW_BYTES_PER_SAMPLE_PAIR,
                    command_table_bytes=command_table_bytes,
                    transfers=step_round_trips(plan, "waveforms"))
 
@@ -436,7 +436,8 @@ def program_model(program, *, base: LatencyModel | None = None) -> LatencyModel:
     ct_bytes = base.traffic.command_table_bytes
     traffic = StepTraffic.ct_mode(command_table_bytes=ct_bytes) if program.mode == "ct" else \
         StepTraffic.waveform_mode(pulse_samples=program.waveform_length,
-                                  command_table_bytes=ct_bytes)
+                                  command_table_bytes=ct_bytes,
+                                  n_pulses=len(program.sequence))
     return base.replace(physics=physics, traffic=traffic)
 
 

@@ -74,16 +74,17 @@ def test_exact_readout_episode_takes_the_flax_actors_actions():
 
     plant = CartPole.at(50.0)
     apply = jax.jit(actor.apply)
+    states = []
+
+    @dataclasses.dataclass(frozen=True)
+    class Recording(CartPole):
+        def reset(self, key):
+            s = CartPole.reset(self, key)
+            states.append(s)
+            return s
+
     for e in range(3):
-        states = []
-
-        @dataclasses.dataclass(frozen=True)
-        class Recording(CartPole):
-            def reset(self, key):
-                s = CartPole.reset(self, key)
-                states.append(s)
-                return s
-
+        states.clear()
         seen.clear()
         ep = run_episode(policy=dataclasses.replace(pol, head=head), compiler=comp, backend=be,
                          plant=Recording(plant.params), key=jax.random.key(e),

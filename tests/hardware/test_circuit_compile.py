@@ -178,8 +178,8 @@ def test_emulator_with_device_noise_on_a_merged_pulse_is_the_one_pulse_channel()
     from qjax.quantum.noise import NoiseProfile
 
     n = NoiseProfile.vtt_q5()
-    t1, t2, tg, lam, e0, e1 = (float(np.asarray(getattr(n, f))) for f in (
-        "t1_ns", "t2_ns", "gate_ns", "depolarizing", "p1_given_0", "p0_given_1"))
+    t1, tg, lam, e0, e1 = (float(np.asarray(getattr(n, f))) for f in (
+        "t1_ns", "gate_ns", "depolarizing", "p1_given_0", "p0_given_1"))
     circ = make_ansatz("reupload").circuit
     comp = StepCompiler(circuit=circ)
     be = make_backend("emulator", noise=n, seed=0)

@@ -654,6 +654,49 @@ def test_what_reaches_the_device_reproduces_the_physics():
         assert abs(res.p_one - p) < 5 * np.sqrt(p * (1 - p) / shots), (beta, theta, res.p_one, p)
 
 
+@pytest.mark.parametrize("mode", ["waveforms", "ct"])
+def test_a_one_pulse_circuit_program_reaches_the_device_and_reproduces_its_probs(mode):
+    """reupload merged into one PRX pulse: the fake HDAWG gets a one-entry program (one
+    waveform slot in waveform mode), plays what was uploaded through the noiseless emulator,
+    and the counts read back give Circuit.probs within 5σ."""
+    from qjax.hardware.backend import StepArtifacts
+    from qjax.hardware.emulator import EmulatorBackend
+    from qjax.models.ansatz import make_ansatz
+
+    circ = make_ansatz("reupload").circuit
+    shots = 4000
+    comp = StepCompiler(CAL, mode=mode, circuit=circ)
+    prog = comp.program(shots=shots, validate_schema=False)
+    emulator = EmulatorBackend(noise=None, seed=12)
+    emulator.setup(prog)
+
+    def play(server):
+        waves = dict(prog.waveforms)
+        if mode == "waveforms":
+            i, q, _ = parse_awg_waveform(server.values[f"/{HD}/awgs/0/waveform/waves/0"],
+                                         channels=2)
+            waves = {0: (i, q)}
+        assert f"/{HD}/awgs/0/waveform/waves/1" not in server.values
+        table = json.loads(server.values[f"/{HD}/awgs/0/commandtable/data"])
+        assert len(table["table"]) == 1
+        played = StepArtifacts(command_table=table, waveforms=waves, beta=np.zeros(9),
+                               theta=0.0, pulses=())
+        ones = emulator.execute(played).ones
+        bits = np.zeros(shots)
+        bits[:ones] = 1.0
+        return server.rng.permutation(bits)
+
+    server = FakeDataServer(results=play)
+    be = ZhinstBackend(config=_config(), session_factory=_factory(server))
+    be.setup(prog)
+    rng = np.random.default_rng(6)
+    for _ in range(3):
+        x, w = rng.uniform(-2, 2, circ.n_inputs), rng.uniform(-3, 3, circ.n_weights)
+        res = be.execute(comp.compile(x, w))
+        p = float(np.asarray(circ.probs(x, w))[1])
+        assert abs(res.p_one - p) < 5 * np.sqrt(max(p * (1 - p), 1e-4) / shots), (res.p_one, p)
+
+
 def test_setup_again_reuses_the_session_and_stops_the_previous_program_first():
     """A sweep sets the backend up once per shot count: one connection, and the outputs of
     the previous program are off before the next program is checked and written."""
