@@ -485,7 +485,9 @@ def summarise(name: str, program, eps: list[dict], wall_s: float, *, frequency_h
         "scores": scores, "wall_s": wall_s, "ct_validated_by": program.ct_validated_by,
         "deadline_misses": [x["deadline_misses"] for x in eps],
         # the latency model (fit to Table 2) for this program: low-level path, IQM stack
-        "model_low_level_it_s": float(program_model(program).rate_hz(shots)),
+        # (None for a gate-level program: it has no low-level pulse path)
+        "model_low_level_it_s": float(program_model(program).rate_hz(shots))
+        if program.sequence else None,
         "model_iqm_stack_it_s": 1.0 / float(np.mean(stack)) if len(stack) else None,
         "paper_low_level_it_s": PAPER_LOW_LEVEL.get(shots),
         "paper_iqm_stack_it_s": PAPER_IQM_STACK.get(shots),

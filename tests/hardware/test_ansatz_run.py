@@ -257,3 +257,7 @@ def test_cli_skolik_runs_on_the_iqm_fake_backend(ansatz_checkpoint, tmp_path):
     (row,) = data["rows"]
     assert data["ansatz"] == "skolik" and row["backend"] == "iqm"
     assert 1 <= row["scores"][0] <= 5 and row["max_steps"] == 5 and row["bytes_per_step"] == 0
+    # no pulse program: device time is readout + reset only, no low-level model
+    assert row["device_s"] == pytest.approx(16 * (1e-6 + 220e-6))
+    assert row["model_low_level_it_s"] is None
+    assert (out / "hardware_waveforms_skolik.png").stat().st_size > 10_000

@@ -97,8 +97,9 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     ps = sorted(PAPER_LOW_LEVEL)
     first = rows[0]["backend"]
     rs = [r for r in rows if r["backend"] == first]
-    ax1.plot([r["shots"] for r in rs], [r["model_low_level_it_s"] for r in rs], "v-",
-             color="tab:gray", label="model: low-level path on the paper's link (timing fit)")
+    if all(r["model_low_level_it_s"] is not None for r in rs):  # a pulse program
+        ax1.plot([r["shots"] for r in rs], [r["model_low_level_it_s"] for r in rs], "v-",
+                 color="tab:gray", label="model: low-level path on the paper's link (timing fit)")
     ax1.plot(ps, [PAPER_LOW_LEVEL[s] for s in ps], "kx-", label="paper: low-level (VTT Q5)")
     ax1.plot(ps, [PAPER_IQM_STACK[s] for s in ps], "k+--", label="paper: IQM stack")
     ax1.set_xscale("log", base=2)
