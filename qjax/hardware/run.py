@@ -34,7 +34,8 @@ Timing columns. *host it/s*: one over the measured host work of a step — featu
 compilation, waveforms, command table, serialisation to upload bytes, ⟨Z⟩ and the head
 (the emulator's own simulation and the CartPole step are excluded: on hardware they are the
 QPU and the plant). *device it/s*: one over the device time of the step,
-``shots × (3 pulses + readout + reset wait)``. *projected it/s*: one over their sum (no
+``shots × (pulses + readout + reset wait)`` (3 pulses for the paper's PQC, 1 for another
+one-qubit circuit, none for a gate-level program). *projected it/s*: one over their sum (no
 upload latency; ``qjax.hardware.timing`` models that). *loop it/s*: what this run achieved,
 wall clock per step with the backend included.
 
