@@ -45,7 +45,7 @@ from qjax.hardware import seqc
 from qjax.hardware.backend import Mode, Program, StepArtifacts
 from qjax.hardware.calibration import Calibration
 from qjax.hardware.waveforms import check_waveform, drag_base, drag_waveforms, wrap_angle
-from qjax.quantum.prx import prx_sequence, single_qubit_prx
+from qjax.quantum.prx import prx_sequence, single_qubit_prx, su2_to_prx
 
 __all__ = ["BYTES_PER_SAMPLE_PAIR", "GateStepCompiler", "StepCompiler", "circuit_pulses",
            "make_compiler", "pulse_count", "pulse_refusal", "wrapped_pulses"]
@@ -132,6 +132,54 @@ def circuit_pulses(circuit, inputs, weights) -> tuple[list[float], list[float], 
     return [wrap_angle(float(angle))], [wrap_angle(float(phase))], float(gamma)
 
 
+class _Merge:
+    """The per-step merge of a one-qubit circuit in Python floats: the product of its gates
+    as unit quaternions (``U = w I - i (x X + y Y + z Z)``, the convention of
+    :func:`qjax.quantum.prx.single_qubit_prx`, which it equals; tested), then
+    :func:`qjax.quantum.prx.su2_to_prx`. The gate list is read once; a step costs a few µs
+    per gate instead of NumPy's per-scalar dispatch."""
+
+    def __init__(self, circuit):
+        from qjax.quantum._simulate import FIXED_Q
+
+        self.n_inputs, self.n_weights, self.name = (circuit.n_inputs, circuit.n_weights,
+                                                    circuit.name)
+        self.plan = []
+        for op in circuit.ops:
+            if op.kind == "fixed":
+                self.plan.append((0, tuple(float(v) for v in FIXED_Q[op.gate])))
+            else:
+                a = op.angle
+                self.plan.append((op.axis, ({"input": 0, "weight": 1}.get(a.source, 2),
+                                            a.index, float(a.coeff), float(a.offset))))
+
+    def __call__(self, inputs, weights) -> tuple[list[float], list[float], float]:
+        x = [float(v) for v in np.asarray(inputs, dtype=float).reshape(-1)]
+        w = [float(v) for v in np.asarray(weights, dtype=float).reshape(-1)]
+        if len(x) != self.n_inputs or len(w) != self.n_weights or not all(
+                math.isfinite(v) for v in x + w):
+            raise ValueError(f"circuit {self.name!r}: one step takes finite inputs "
+                             f"({self.n_inputs},) and weights ({self.n_weights},), got "
+                             f"{np.shape(inputs)} and {np.shape(weights)}")
+        values = (x, w, [0.0])
+        qw, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
+        for axis, data in self.plan:
+            if axis == 0:
+                gw, gx, gy, gz = data
+            else:
+                src, i, coeff, offset = data
+                half = 0.5 * (offset + coeff * values[src][i if src < 2 else 0])
+                gw, s = math.cos(half), math.sin(half)
+                gx, gy, gz = (s if axis == 1 else 0.0, s if axis == 2 else 0.0,
+                              s if axis == 3 else 0.0)
+            qw, qx, qy, qz = (gw * qw - gx * qx - gy * qy - gz * qz,
+                              gw * qx + gx * qw + gy * qz - gz * qy,
+                              gw * qy + gy * qw + gz * qx - gx * qz,
+                              gw * qz + gz * qw + gx * qy - gy * qx)
+        angle, phase, gamma = su2_to_prx(qw, qx, qy, qz)
+        return [wrap_angle(float(angle))], [wrap_angle(float(phase))], float(gamma)
+
+
 class StepCompiler:
     """Compiles control steps for one calibration and mode.
 
@@ -158,6 +206,7 @@ class StepCompiler:
             raise ValueError(f"mode must be 'waveforms' or 'ct', got {mode!r}")
         self.circuit = circuit
         self.n_pulses = pulse_count(circuit)
+        self._merge = None if circuit is None else _Merge(circuit)
         self.calibration = cal = calibration if calibration is not None else Calibration()
         self.mode: Mode = mode
         self.header_version = header_version
@@ -227,7 +276,10 @@ class StepCompiler:
             theta: its weights (the paper's PQC: the angle θ; a circuit: ``(n_weights,)``).
         """
         t0 = time.perf_counter()
-        angles, phases, gamma = circuit_pulses(self.circuit, beta, theta)
+        if self._merge is None:
+            angles, phases, gamma = circuit_pulses(None, beta, theta)
+        else:
+            angles, phases, gamma = self._merge(beta, theta)
         n = self.n_pulses
         a_pi = self.calibration.pi_amplitude
         amps = [a_pi * a / _PI for a in angles]

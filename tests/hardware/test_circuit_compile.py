@@ -11,7 +11,7 @@ from qiskit.quantum_info import Operator
 
 from qjax.hardware import make_backend
 from qjax.hardware.command_table import validate
-from qjax.hardware.compile import GateStepCompiler, StepCompiler, pulse_count
+from qjax.hardware.compile import GateStepCompiler, StepCompiler, circuit_pulses, pulse_count
 from qjax.hardware.seqc import compile_hdawg, compile_uhfqa
 from qjax.models.ansatz import make_ansatz
 from qjax.quantum.circuits import from_qiskit
@@ -91,6 +91,10 @@ def test_compiled_pulse_and_virtual_z_are_the_circuits_unitary(mode):
             assert len(step.pulses) == 1 and -np.pi < step.pulses[0][0] <= np.pi
             _equal_up_to_phase(_pulse_operator(step.pulses, step.virtual_z),
                                Operator(_bound(qc, params, xv, wv)))
+            # the compiler's float merge is qjax.quantum.prx.single_qubit_prx's
+            (a,), (p,), g = circuit_pulses(circ, xv, wv)
+            got = np.array([step.pulses[0][0] - a, step.pulses[0][1] - p, step.virtual_z - g])
+            assert np.all(np.abs(wrap_angle(got)) < 1e-12)
     reup = make_ansatz("reupload").circuit
     comp = StepCompiler(circuit=reup, mode=mode)
     for _ in range(20):
