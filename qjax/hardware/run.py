@@ -346,15 +346,16 @@ def _main(args) -> dict:
         cal = Calibration.load(args.calibration) if args.calibration else Calibration.vtt_q5()
     except TypeError as e:  # a field of the wrong type: the file's fault, not a bug
         raise ValueError(f"calibration {args.calibration}: {e}") from None
-    # a checkpoint is read first (a bad one fails before any instrument is touched); the
+    if args.checkpoint is None or args.ansatz is not None:  # refused flags create nothing
+        run_circuit(args, None)
+    auto = _reset_wait(args, cal)
+    check_out_dir(args.dry_run or args.out)
+    # a checkpoint is read next (a bad one fails before any instrument is touched); the
     # default agent is trained, if it must be, only once the backends are up
     checkpoint = load_policy(args.checkpoint, args.seed) if args.checkpoint else None
     ansatz, circuit = run_circuit(args, checkpoint)
-    auto = _reset_wait(args, cal)
     if args.dry_run:
-        check_out_dir(args.dry_run)
         return _dry_run(args, cal, ansatz, circuit, checkpoint)
-    check_out_dir(args.out)
     log = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
     policy = checkpoint if checkpoint is not None \
         else (lambda: default_policy(progress=not args.quiet, ansatz=ansatz,

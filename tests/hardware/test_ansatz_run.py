@@ -243,9 +243,16 @@ def test_cli_refuses_analytic_for_an_ansatz_and_a_contradicting_ansatz(ansatz_ch
         main(["--ansatz", "reupload", "--backend", "analytic", "--out", str(tmp_path)])
     assert "analytic backend models the paper's PQC" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        main(["--ansatz", "hsiao", "--checkpoint", str(ansatz_checkpoint("reupload")),
+        main(["--ansatz", "paper", "--checkpoint", str(ansatz_checkpoint("reupload")),
               "--seed", "3", "--out", str(tmp_path)])
     assert "the checkpoint's agent is on ansatz 'reupload'" in capsys.readouterr().err
+    # a checkpoint on several qubits is refused on a pulse path once read
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", str(ansatz_checkpoint("hsiao")), "--seed", "3",
+              "--backend", "zhinst", "--out", str(tmp_path)])
+    assert capsys.readouterr().err == (
+        "error: the zhinst backend drives one qubit with PRX pulses; ansatz 'hsiao' has 3 "
+        "qubits; use --backend iqm\n")
 
 
 def test_cli_skolik_runs_on_the_iqm_fake_backend(ansatz_checkpoint, tmp_path):
