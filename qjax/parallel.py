@@ -43,6 +43,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from qjax import validate
+
 __all__ = [
     "SEED_AXIS",
     "gather",
@@ -89,9 +91,7 @@ def seed_mesh(n_devices: int | None = None, *, local: bool = False,
         jax.local_devices() if local else jax.devices())
     if n_devices is None:
         n_devices = len(pool)
-    if isinstance(n_devices, bool) or not isinstance(n_devices, (int, np.integer)) \
-            or n_devices < 1:
-        raise ValueError(f"n_devices must be a positive integer, got {n_devices!r}")
+    n_devices = validate.positive_int(n_devices, "n_devices")
     if n_devices > len(pool):
         kind = "local " if local else ""
         raise ValueError(
@@ -109,8 +109,8 @@ def seed_sharding(mesh: Mesh) -> NamedSharding:
 # ------------------------------------------------------------------- padding, trimming
 def padded_length(n: int, multiple: int) -> int:
     """Smallest multiple of ``multiple`` that is >= ``n`` (``n`` >= 1)."""
-    if n < 1 or multiple < 1:
-        raise ValueError(f"need n >= 1 and multiple >= 1, got n={n}, multiple={multiple}")
+    n = validate.positive_int(n, "n")
+    multiple = validate.positive_int(multiple, "multiple")
     return -(-n // multiple) * multiple
 
 

@@ -7,6 +7,7 @@ names the field and the limit::
     episodes = validate.positive_int(episodes, "episodes", hi=validate.INT32_MAX)
     gamma = validate.in_range(gamma, "gamma", 0.0, 1.0)
     seeds = validate.seed_list(seeds)
+    t1 = validate.array_in_range(t1, "t1_ns", lo=0.0, lo_open=True, allow_inf=True)
 
 Every refusal is a ``ValueError`` (a wrong type included), so a caller catches one type.
 Booleans are never accepted as numbers (``True`` is an ``int`` in Python). The ``parse_*``
@@ -30,6 +31,7 @@ import numpy as np
 __all__ = [
     "INT32_MAX",
     "SEED_MAX",
+    "array_in_range",
     "boolean",
     "choice",
     "finite",
@@ -126,21 +128,56 @@ def in_range(value: Any, name: str, lo: float, hi: float, *, lo_open: bool = Fal
     return number(value, name, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open)
 
 
-def finite_array(value: Any, name: str, *, dtype=np.float64) -> np.ndarray:
-    """``value`` as a NumPy array of real numbers, refusing NaN and infinities."""
+def _real_array(value: Any, name: str, dtype) -> np.ndarray:
     try:
         arr = np.asarray(value)
         if arr.dtype == np.bool_ or not (np.issubdtype(arr.dtype, np.integer)
                                          or np.issubdtype(arr.dtype, np.floating)):
             raise TypeError
-        arr = arr.astype(dtype)
+        return arr.astype(dtype)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be an array of real numbers, got "
                          f"{type(value).__name__}") from None
+
+
+def finite_array(value: Any, name: str, *, dtype=np.float64) -> np.ndarray:
+    """``value`` as a NumPy array of real numbers, refusing NaN and infinities."""
+    arr = _real_array(value, name, dtype)
     bad = ~np.isfinite(arr)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
         raise ValueError(f"{name} must be finite, got {arr[idx]!r} at index {idx}")
+    return arr
+
+
+def array_in_range(value: Any, name: str, *, lo: float | None = None,
+                   hi: float | None = None, lo_open: bool = False, hi_open: bool = False,
+                   allow_inf: bool = False, whole: bool = False) -> np.ndarray:
+    """``value`` (a number or an array of them) as a float64 NumPy array whose every
+    element lies in the interval the bounds give (see :func:`number`).
+
+    NaN is always refused, ``+-inf`` unless ``allow_inf`` (and the bounds) admit it;
+    ``whole`` asks for integral values (``1024`` or ``1024.0``). A refusal names the
+    first offending element and, for an array, its index.
+    """
+    arr = _real_array(value, name, np.float64)
+    ivl = _interval(lo, hi, lo_open, hi_open)
+    if allow_inf:  # an unbounded end is then closed: inf itself is admitted
+        ivl = ivl.replace("(-inf", "[-inf").replace("inf)", "inf]")
+    ok = ~np.isnan(arr) if allow_inf else np.isfinite(arr)
+    if lo is not None:
+        ok &= arr > lo if lo_open else arr >= lo
+    if hi is not None:
+        ok &= arr < hi if hi_open else arr <= hi
+    if whole:
+        ok &= np.isfinite(arr) & (arr == np.round(arr))
+    if not ok.all():
+        idx = tuple(int(i) for i in np.argwhere(~ok)[0])
+        at = f" at index {idx}" if arr.ndim else ""
+        kind = "a whole number" if whole else "a number" if allow_inf else "a finite number"
+        x = float(arr[idx])
+        raise ValueError(f"{name} must be {kind} in {ivl}, "
+                         f"got {int(x) if x.is_integer() else x!r}{at}")
     return arr
 
 

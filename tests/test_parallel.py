@@ -108,7 +108,7 @@ def test_seed_mesh_refuses_more_devices_than_exist():
     assert mesh.axis_names == (parallel.SEED_AXIS,) and mesh.devices.size == n
     with pytest.raises(ValueError, match=rf"asked for {n + 3} devices .* JAX sees only {n}"):
         parallel.seed_mesh(n + 3)
-    with pytest.raises(ValueError, match="positive integer"):
+    with pytest.raises(ValueError, match=r"n_devices must be an integer in \[1, inf\)"):
         parallel.seed_mesh(0)
 
 

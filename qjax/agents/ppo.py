@@ -53,6 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from qjax import validate
 from qjax.agents.ppo_stats import first_solve_index
 from qjax.env import CartPoleParams, reset, step
 from qjax.models import MODEL_NAMES, PQCConfig, make_models
@@ -116,29 +117,17 @@ class PPOConfig:
     solve_window: int = 100
 
     def __post_init__(self):
-        if self.network not in NETWORKS:
-            raise ValueError(f"unknown network {self.network!r}; valid: {', '.join(NETWORKS)}")
+        validate.choice(self.network, "network", NETWORKS)
         for name in ("shots", "num_envs", "num_steps", "total_timesteps", "update_epochs",
                      "num_minibatches", "solve_window"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+            object.__setattr__(self, name, validate.positive_int(getattr(self, name), name))
         for name in ("frequency_hz", "episode_seconds", "lr", "clip_eps", "max_grad_norm"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                    or v <= 0:
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            object.__setattr__(self, name, validate.positive_float(getattr(self, name), name))
         for name in ("gamma", "gae_lambda"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {v!r}")
+            object.__setattr__(self, name, validate.in_range(getattr(self, name), name, 0.0, 1.0))
         for name in ("ent_coef", "vf_coef"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                    or v < 0:
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        if not isinstance(self.anneal_lr, bool):
-            raise TypeError(f"anneal_lr must be a bool, got {self.anneal_lr!r}")
+            object.__setattr__(self, name, validate.number(getattr(self, name), name, lo=0.0))
+        object.__setattr__(self, "anneal_lr", validate.boolean(self.anneal_lr, "anneal_lr"))
         if (self.num_envs * self.num_steps) % self.num_minibatches:
             raise ValueError(f"num_envs * num_steps = {self.num_envs * self.num_steps} is not "
                              f"divisible by num_minibatches = {self.num_minibatches}")

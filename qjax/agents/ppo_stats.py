@@ -8,10 +8,11 @@ sweep, or PPO with its vmapped environments); they return data and never print.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
+
+from qjax import validate
 
 __all__ = [
     "bootstrap_ratio_ci",
@@ -31,8 +32,7 @@ def first_solve_index(returns: np.ndarray, max_return: float, window: int = 100)
         The 1-based index ``e`` of the first episode whose last ``window`` episodes
         (``e - window + 1 .. e``) were all perfect, or -1 if none.
     """
-    if isinstance(window, bool) or not isinstance(window, int) or window <= 0:
-        raise ValueError(f"window must be a positive integer, got {window!r}")
+    window = validate.positive_int(window, "window")
     perfect = np.asarray(returns, dtype=np.float64) >= max_return
     if perfect.ndim != 1:
         raise ValueError(f"returns must be one stream of shape (n,), got {perfect.shape}")
@@ -91,17 +91,15 @@ def bootstrap_ratio_ci(numerator: Sequence[float], denominator: Sequence[float],
         dict with ``ratio`` (the point estimate), ``lo``, ``hi``, ``level``, ``n_boot`` and
         the sample sizes ``n_numerator``, ``n_denominator``.
     """
-    a = np.asarray(numerator, dtype=np.float64)
-    b = np.asarray(denominator, dtype=np.float64)
+    a = validate.finite_array(numerator, "numerator")
+    b = validate.finite_array(denominator, "denominator")
     for name, x in (("numerator", a), ("denominator", b)):
-        if x.ndim != 1 or x.size == 0 or not np.all(np.isfinite(x)):
-            raise ValueError(f"{name} must be a non-empty 1-d finite sample, got {x!r}")
+        if x.ndim != 1 or x.size == 0:
+            raise ValueError(f"{name} must be a non-empty 1-d sample, got shape {x.shape}")
     if not b.mean() > 0:
         raise ValueError("the denominator's mean must be > 0")
-    if isinstance(n_boot, bool) or not isinstance(n_boot, int) or n_boot < 100:
-        raise ValueError(f"n_boot must be an integer >= 100, got {n_boot!r}")
-    if not (isinstance(level, float) and math.isfinite(level) and 0.0 < level < 1.0):
-        raise ValueError(f"level must be a float in (0, 1), got {level!r}")
+    n_boot = validate.integer(n_boot, "n_boot", lo=100)
+    level = validate.in_range(level, "level", 0.0, 1.0, lo_open=True, hi_open=True)
     rng = np.random.default_rng(seed)
     ma = a[rng.integers(0, a.size, (n_boot, a.size))].mean(axis=1)
     mb = b[rng.integers(0, b.size, (n_boot, b.size))].mean(axis=1)

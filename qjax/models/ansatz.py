@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from qjax import validate
 from qjax.quantum.circuits import Circuit, from_qiskit
 
 __all__ = ["ANSATZ_NAMES", "FEATURE_MAPS", "Ansatz", "make_ansatz"]
@@ -51,14 +52,12 @@ class Ansatz:
     name: str = "custom"
 
     def __post_init__(self):
-        if self.feature_map not in FEATURE_MAPS:
-            raise ValueError(f"unknown feature map {self.feature_map!r}; valid: "
-                             f"{', '.join(FEATURE_MAPS)}")
+        validate.choice(self.feature_map, "feature_map", FEATURE_MAPS)
         if len(self.features) != self.circuit.n_inputs:
             raise ValueError(f"the circuit has {self.circuit.n_inputs} inputs, features "
                              f"names {len(self.features)}")
-        if any(not 0 <= k < 3 for k in self.features):
-            raise ValueError(f"features index the reduced state (0..2), got {self.features}")
+        for i, k in enumerate(self.features):  # an index into the reduced state
+            validate.integer(k, f"features[{i}]", lo=0, hi=2)
 
     @property
     def n_outputs(self) -> int:
@@ -138,10 +137,8 @@ def make_ansatz(name: str, *, layers: int = 3) -> Ansatz | None:
     Raises:
         ValueError: unknown name (listing the valid ones) or ``layers < 1``.
     """
-    if name not in ANSATZ_NAMES:
-        raise ValueError(f"unknown ansatz {name!r}; valid ansätze: {', '.join(ANSATZ_NAMES)}")
-    if isinstance(layers, bool) or not isinstance(layers, int) or layers < 1:
-        raise ValueError(f"layers must be a positive integer, got {layers!r}")
+    validate.choice(name, "ansatz", ANSATZ_NAMES)
+    layers = validate.positive_int(layers, "layers")
     if name == "paper":
         return None
     return {"reupload": lambda: _reupload(layers), "hsiao": _hsiao,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from qjax.quantum.shots import check_shots
+from qjax import validate
 
 __all__ = ["PQCConfig"]
 
@@ -31,10 +31,7 @@ class PQCConfig:
 
     def __post_init__(self):
         if self.shots is not None:
-            if isinstance(self.shots, bool):
-                raise ValueError(f"shots must be a positive integer or None, got {self.shots!r}")
-            check_shots(self.shots)
-            object.__setattr__(self, "shots", int(self.shots))
+            object.__setattr__(self, "shots", validate.positive_int(self.shots, "shots"))
         if self.mitigate and self.noise is None:
             raise ValueError("mitigate=True needs a noise profile")
 

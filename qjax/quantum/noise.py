@@ -38,6 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from qjax import validate
+
 from qjax.quantum import gates
 from qjax.quantum.circuit import check_beta, expval
 from qjax.quantum.prx import prx_sequence_jax
@@ -90,6 +92,12 @@ _FIELDS = ("t1_ns", "t2_ns", "gate_ns", "depolarizing", "p1_given_0", "p0_given_
 #: aer's bound on the 1-qubit depolarizing parameter (4^n / (4^n - 1)); lambda = 4/3 is the
 #: uniform Pauli channel.
 _MAX_DEPOLARIZING = 4.0 / 3.0
+#: Each field's interval (:func:`qjax.validate.array_in_range`): T1, T2 in ns with ``inf``
+#: for none; the gate time in ns; aer's lambda; the two readout probabilities.
+_LIMITS = {"t1_ns": {"lo": 0.0, "lo_open": True, "allow_inf": True},
+           "t2_ns": {"lo": 0.0, "lo_open": True, "allow_inf": True},
+           "gate_ns": {"lo": 0.0}, "depolarizing": {"lo": 0.0, "hi": _MAX_DEPOLARIZING},
+           "p1_given_0": {"lo": 0.0, "hi": 1.0}, "p0_given_1": {"lo": 0.0, "hi": 1.0}}
 
 
 def _is_concrete_number(x) -> bool:
@@ -154,29 +162,11 @@ class NoiseProfile:
     # ------------------------------------------------------------------ validation
     def validate(self) -> NoiseProfile:
         """Raise ``ValueError`` unless every value is physical; returns ``self``."""
-        v = {f: np.asarray(getattr(self, f), dtype=np.float64) for f in _FIELDS}
-        for f, x in v.items():
-            if np.any(np.isnan(x)):
-                raise ValueError(f"NoiseProfile.{f} must not be NaN, got {x}")
-        if np.any(v["t1_ns"] <= 0):
-            raise ValueError(f"NoiseProfile.t1_ns must be > 0 (ns; inf for none), got "
-                             f"{v['t1_ns']}")
-        if np.any(v["t2_ns"] <= 0):
-            raise ValueError(f"NoiseProfile.t2_ns must be > 0 (ns; inf for none), got "
-                             f"{v['t2_ns']}")
+        v = {f: validate.array_in_range(getattr(self, f), f"NoiseProfile.{f}", **_LIMITS[f])
+             for f in _FIELDS}
         if np.any(v["t2_ns"] > 2.0 * v["t1_ns"]):
             raise ValueError(f"NoiseProfile needs T2 <= 2 T1 (a physical qubit), got "
                              f"t2_ns={v['t2_ns']} > 2 * t1_ns={2.0 * v['t1_ns']}")
-        if np.any(~np.isfinite(v["gate_ns"])) or np.any(v["gate_ns"] < 0):
-            raise ValueError(f"NoiseProfile.gate_ns must be finite and >= 0 (ns), got "
-                             f"{v['gate_ns']}")
-        if np.any(v["depolarizing"] < 0) or np.any(v["depolarizing"] > _MAX_DEPOLARIZING):
-            raise ValueError("NoiseProfile.depolarizing (aer's lambda) must lie in [0, 4/3], "
-                             f"got {v['depolarizing']}")
-        for f in ("p1_given_0", "p0_given_1"):
-            if np.any(v[f] < 0) or np.any(v[f] > 1):
-                raise ValueError(f"NoiseProfile.{f} is a probability and must lie in [0, 1], "
-                                 f"got {v[f]}")
         if np.any(v["p1_given_0"] + v["p0_given_1"] >= 1):
             raise ValueError("NoiseProfile readout needs p1_given_0 + p0_given_1 < 1 (the "
                              "confusion matrix must be invertible and not flip outcomes), got "
@@ -194,9 +184,7 @@ class NoiseProfile:
         Raises:
             ValueError: unknown qubit (the message lists the valid ones).
         """
-        if qubit not in _FAKE_ADONIS:
-            raise ValueError(f"unknown IQMFakeAdonis qubit {qubit!r}; valid qubits: "
-                             f"{', '.join(FAKE_ADONIS_QUBITS)}")
+        validate.choice(qubit, "IQMFakeAdonis qubit", FAKE_ADONIS_QUBITS)
         t1, t2, lam, e0, e1 = _FAKE_ADONIS[qubit]
         return cls(t1_ns=t1, t2_ns=t2, gate_ns=FAKE_ADONIS_PRX_NS, depolarizing=lam,
                    p1_given_0=e0, p0_given_1=e1)
@@ -234,8 +222,7 @@ class NoiseProfile:
         """
         a1 = VTT_Q5_TABLE_A1
         choices = {"echo": a1["t2_echo_us"], "star": a1["t2_star_us"]}
-        if t2 not in choices:
-            raise ValueError(f"unknown t2 choice {t2!r}; valid: {', '.join(choices)}")
+        validate.choice(t2, "t2", choices)
         t1_ns, t2_ns, gate_ns = a1["t1_us"] * 1e3, choices[t2] * 1e3, a1["pulse_ns"]
         lam = rb_fidelity_to_depolarizing(a1["rb_fidelity"], t1_ns=t1_ns, t2_ns=t2_ns,
                                           gate_ns=gate_ns)
@@ -257,9 +244,7 @@ class NoiseProfile:
             ValueError: unknown name (listing the valid ones), unknown qubit, or a qubit
                 given for a preset that has a single qubit.
         """
-        if name not in NOISE_PRESETS:
-            raise ValueError(f"unknown noise preset {name!r}; valid presets: "
-                             f"{', '.join(NOISE_PRESETS)}")
+        validate.choice(name, "noise preset", NOISE_PRESETS)
         if name == "fake_adonis":
             return cls.fake_adonis("QB3" if qubit is None else qubit)
         if qubit is not None:
@@ -297,9 +282,7 @@ def rb_fidelity_to_depolarizing(fidelity, *, t1_ns, t2_ns, gate_ns) -> float:
     """Per-gate depolarizing ``lambda`` (aer's convention) that, after thermal relaxation
     for ``gate_ns``, gives the average gate fidelity ``fidelity``; 0 if relaxation alone
     already does worse (see :meth:`NoiseProfile.vtt_q5`)."""
-    f = float(fidelity)
-    if not 0.5 <= f <= 1.0:
-        raise ValueError(f"a single-qubit average gate fidelity lies in [0.5, 1], got {f}")
+    f = validate.in_range(float(fidelity), "fidelity", 0.5, 1.0)
     a = math.exp(-gate_ns / t1_ns)
     c = math.exp(-gate_ns / t2_ns)
     lam = 1.0 - (6.0 * f - 3.0) / (2.0 * c + a)

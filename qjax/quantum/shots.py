@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qjax import validate
 from qjax.quantum.circuit import check_beta, expval
 from qjax.quantum.noise import mitigate_prob_one, prob_one
 from qjax.quantum.sampling import binomial
@@ -47,12 +48,7 @@ def check_shots(shots) -> None:
         return
     if isinstance(shots, jax.core.Tracer):
         return
-    arr = np.asarray(shots)
-    if arr.dtype == np.bool_ or not (np.issubdtype(arr.dtype, np.integer)
-                                     or np.issubdtype(arr.dtype, np.floating)):
-        raise ValueError(f"shots must be a positive integer, got {shots!r}")
-    if not (np.all(np.isfinite(arr)) and np.all(arr >= 1) and np.all(arr == np.round(arr))):
-        raise ValueError(f"shots must be a positive integer (>= 1), got {shots!r}")
+    validate.array_in_range(shots, "shots", lo=1, whole=True)
 
 
 def sample_counts(key: jax.Array, p_one: jax.Array, shots, *,

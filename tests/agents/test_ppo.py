@@ -4,6 +4,8 @@ References: float64 NumPy recursions written out here (GAE, the solve criterion)
 percentile bootstrap, conservation of env-steps, and PureJaxRL's published CartPole-v1
 result (return 500 within 5e5 steps; slow)."""
 
+import math
+
 import numpy as np
 import pytest
 import scipy.stats
@@ -91,8 +93,15 @@ def test_bootstrap_ratio_ci_matches_scipy():
 
 
 def test_config_refuses_bad_input():
-    with pytest.raises(ValueError, match="unknown network"):
+    with pytest.raises(ValueError, match="network must be one of classical, .*purejaxrl"):
         PPOConfig(network="transformer")
+    for kw, says in (({"shots": True}, "shots"), ({"num_envs": 0}, r"num_envs .*\[1, inf\)"),
+                     ({"lr": 0.0}, r"lr .*\(0, inf\)"), ({"clip_eps": math.inf}, "clip_eps"),
+                     ({"gae_lambda": -0.1}, r"gae_lambda .*\[0, 1\]"),
+                     ({"ent_coef": -1e-3}, r"ent_coef .*\[0, inf\)"),
+                     ({"anneal_lr": 1}, "anneal_lr must be true or false")):
+        with pytest.raises(ValueError, match=says):
+            PPOConfig(**kw)
     with pytest.raises(ValueError, match="divisible"):
         PPOConfig(num_envs=3, num_steps=5, num_minibatches=4)
     with pytest.raises(ValueError, match="less than one rollout"):

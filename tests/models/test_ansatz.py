@@ -69,7 +69,8 @@ def test_reupload_shot_gradient_matches_exact_on_average():
 
 
 def test_refusals_and_config_round_trip():
-    with pytest.raises(ValueError, match="unknown ansatz 'nope'"):
+    with pytest.raises(ValueError,
+                       match="ansatz must be one of paper, reupload, hsiao, skolik, got 'nope'"):
         make_models("hybrid_exact", ansatz="nope")
     with pytest.raises(ValueError, match="keeps one PQC output per step"):
         make_models("hybrid_ps", ansatz="hsiao")
@@ -79,5 +80,5 @@ def test_refusals_and_config_round_trip():
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
     assert TrainConfig.from_dict({k: v for k, v in TrainConfig(model="hybrid_exact")
                                   .to_dict().items() if k != "ansatz"}).ansatz == "paper"
-    with pytest.raises(ValueError, match="layers must be a positive integer"):
+    with pytest.raises(ValueError, match=r"layers must be an integer in \[1, inf\)"):
         make_ansatz("reupload", layers=0)

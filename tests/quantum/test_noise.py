@@ -355,17 +355,17 @@ def test_unknown_preset_lists_valid_names():
 
 
 @pytest.mark.parametrize("overrides, match", [
-    ({"t1_ns": -1.0}, "t1_ns must be > 0"),
-    ({"t2_ns": 0.0}, "t2_ns must be > 0"),
+    ({"t1_ns": -1.0}, r"t1_ns must be a number in \(0, inf\], got -1$"),
+    ({"t2_ns": 0.0}, r"t2_ns must be a number in \(0, inf\], got 0$"),
     ({"t2_ns": 60000.0}, "T2 <= 2 T1"),
     ({"gate_ns": -40.0}, "gate_ns"),
     ({"gate_ns": math.inf}, "gate_ns"),
-    ({"depolarizing": 1.5}, r"\[0, 4/3\]"),
-    ({"depolarizing": -0.1}, r"\[0, 4/3\]"),
-    ({"p1_given_0": 1.2}, r"p1_given_0 is a probability"),
-    ({"p0_given_1": -0.01}, r"p0_given_1 is a probability"),
+    ({"depolarizing": 1.5}, r"depolarizing must be a finite number in \[0, 1\.33333\]"),
+    ({"depolarizing": -0.1}, r"depolarizing .*got -0\.1$"),
+    ({"p1_given_0": 1.2}, r"p1_given_0 must be a finite number in \[0, 1\]"),
+    ({"p0_given_1": -0.01}, r"p0_given_1 must be a finite number in \[0, 1\]"),
     ({"p1_given_0": 0.6, "p0_given_1": 0.5}, "invertible"),
-    ({"t1_ns": math.nan}, "NaN"),
+    ({"t1_ns": math.nan}, r"t1_ns must be a number in \(0, inf\], got nan"),
 ])
 def test_invalid_profiles_are_refused(overrides, match):
     with pytest.raises(ValueError, match=match):
