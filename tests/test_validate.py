@@ -1,5 +1,6 @@
 """qjax.validate.array_in_range against the NumPy predicate it stands for."""
 
+import functools
 import math
 
 import jax.numpy as jnp
@@ -33,8 +34,8 @@ def test_refuses_exactly_the_arrays_numpy_says_are_outside(lo, hi, lo_open, hi_o
         if whole:
             with np.errstate(invalid="ignore"):
                 ok &= np.isfinite(x) & (np.mod(x, 1.0) == 0)
-        kw = dict(lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, allow_inf=allow_inf,
-                  whole=whole)
+        kw = {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open,
+              "allow_inf": allow_inf, "whole": whole}
         if ok.all():
             got = validate.array_in_range(x, "field", **kw)
             assert got.dtype == np.float64
@@ -49,14 +50,14 @@ def test_refuses_exactly_the_arrays_numpy_says_are_outside(lo, hi, lo_open, hi_o
 
 
 def test_interval_text_scalars_and_inputs():
-    t1 = lambda v: validate.array_in_range(v, "t1_ns", lo=0.0, lo_open=True,  # noqa: E731
-                                           allow_inf=True)
+    t1 = functools.partial(validate.array_in_range, name="t1_ns", lo=0.0, lo_open=True,
+                           allow_inf=True)
     assert float(t1(math.inf)) == math.inf and t1(jnp.asarray([3.0, 5.0])).tolist() == [3, 5]
     with pytest.raises(ValueError, match=r"^t1_ns must be a number in \(0, inf\], got 0$"):
         t1(0)
     with pytest.raises(ValueError, match=r"got nan at index \(1,\)$"):
         t1([1.0, math.nan])
-    shots = lambda v: validate.array_in_range(v, "shots", lo=1, whole=True)  # noqa: E731
+    shots = functools.partial(validate.array_in_range, name="shots", lo=1, whole=True)
     assert shots(1024.0) == 1024 and shots(np.array([1, 64], np.int32)).dtype == np.float64
     with pytest.raises(ValueError, match=r"^shots must be a whole number in \[1, inf\), "
                                          r"got 1\.5$"):

@@ -39,7 +39,6 @@ import numpy as np
 from flax import struct
 
 from qjax import validate
-
 from qjax.quantum import gates
 from qjax.quantum.circuit import check_beta, expval
 from qjax.quantum.prx import prx_sequence_jax
