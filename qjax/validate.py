@@ -46,6 +46,7 @@ __all__ = [
     "positive_int",
     "seed",
     "seed_list",
+    "text",
     "writable_dir",
 ]
 
@@ -146,7 +147,7 @@ def finite_array(value: Any, name: str, *, dtype=np.float64) -> np.ndarray:
     bad = ~np.isfinite(arr)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ValueError(f"{name} must be finite, got {arr[idx]!r} at index {idx}")
+        raise ValueError(f"{name} must be finite, got {float(arr[idx])!r} at index {idx}")
     return arr
 
 
@@ -186,6 +187,13 @@ def boolean(value: Any, name: str) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise ValueError(f"{name} must be true or false, got {value!r}")  # noqa: TRY004
     return bool(value)
+
+
+def text(value: Any, name: str) -> str:
+    """A non-empty ``str`` (a name, a host); refuses other types and ``""``."""
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{name} must be a non-empty string, got {value!r}")
+    return value
 
 
 def choice(value: Any, name: str, options: Iterable) -> Any:

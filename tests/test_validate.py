@@ -65,3 +65,10 @@ def test_interval_text_scalars_and_inputs():
     for bad in (True, np.array([True]), "many", [1, "a"], None):
         with pytest.raises(ValueError, match="shots must be an array of real numbers"):
             shots(bad)
+
+
+def test_text_is_a_non_empty_str():
+    assert validate.text("QB3", "qubit") == "QB3"
+    for bad in ("", None, 3, b"QB3", ["QB3"]):
+        with pytest.raises(ValueError, match=r"^qubit must be a non-empty string, got "):
+            validate.text(bad, "qubit")

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from qjax import validate
 from qjax.hardware import command_table as ct
 from qjax.hardware.backend import Program, StepArtifacts
 from qjax.hardware.waveforms import check_waveform
@@ -25,13 +26,9 @@ __all__ = ["check_program", "check_step", "native_words", "serialise_step", "wri
 
 def check_program(program: Program) -> None:
     """Refuse an inconsistent :class:`Program` (shots, wait, slots, setup waveforms)."""
-    if isinstance(program.shots, bool) or not isinstance(program.shots, int) \
-            or program.shots < 1:
-        raise ValueError(f"shots must be an integer >= 1, got {program.shots!r}")
-    if not np.isfinite(program.reset_wait_us) or program.reset_wait_us < 0:
-        raise ValueError(f"reset_wait_us must be >= 0, got {program.reset_wait_us}")
-    if program.mode not in ("waveforms", "ct"):
-        raise ValueError(f"mode must be 'waveforms' or 'ct', got {program.mode!r}")
+    validate.positive_int(program.shots, "shots")
+    validate.number(program.reset_wait_us, "reset_wait_us", lo=0.0)
+    validate.choice(program.mode, "mode", ("waveforms", "ct"))
     if len(program.sequence) > ct.MAX_ENTRIES:
         raise ValueError(f"a shot may play at most {ct.MAX_ENTRIES} entries")
     for k, (i, q) in program.waveforms.items():
@@ -40,10 +37,7 @@ def check_program(program: Program) -> None:
 
 
 def _slot(program: Program, k) -> None:
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) \
-            or not 0 <= k < program.n_waveform_slots:
-        raise ValueError(f"waveform index {k!r} is not a slot of the program "
-                         f"(0..{program.n_waveform_slots - 1})")
+    validate.integer(k, "waveform slot", lo=0, hi=program.n_waveform_slots - 1)
 
 
 def check_step(program: Program, step: StepArtifacts) -> None:

@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from qjax import validate
 from qjax.hardware.devices import (
     HDAWG_MAX_SAMPLE_RATE_HZ,
     HDAWG_SAMPLE_RATE_HZ,
@@ -42,12 +43,7 @@ RESET_WAIT_OPTIMISED_US = 220.0
 
 
 def _finite(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise TypeError(f"calibration field {name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"calibration field {name} must be finite, got {value}")
-    return value
+    return validate.finite(value, f"calibration field {name}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -90,12 +86,10 @@ class Calibration:
         # Each field is checked on its own first, against the instrument's limits
         # (qjax.hardware.devices), so that no derived quantity (samples, memory) is ever
         # computed from an out-of-range value; every message names the field.
-        if not isinstance(self.qubit, str) or not self.qubit:
-            raise ValueError(f"calibration qubit must be a non-empty string, got {self.qubit!r}")
+        validate.text(self.qubit, "calibration qubit")
         for name in ("drive_frequency_hz", "readout_frequency_hz", "pulse_duration_ns",
                      "sample_rate_hz", "readout_duration_us", "readout_sample_rate_hz"):
-            if _finite(name, getattr(self, name)) <= 0:
-                raise ValueError(f"calibration field {name} must be > 0, got {getattr(self, name)}")
+            validate.positive_float(getattr(self, name), f"calibration field {name}")
         if self.sample_rate_hz > HDAWG_MAX_SAMPLE_RATE_HZ:
             raise ValueError(f"calibration field sample_rate_hz = {self.sample_rate_hz:g} exceeds "
                              f"the HDAWG's {HDAWG_MAX_SAMPLE_RATE_HZ:g} Sa/s")
@@ -111,14 +105,10 @@ class Calibration:
                 "the output range")
         _finite("drag_coefficient_s", self.drag_coefficient_s)
         _finite("readout_threshold", self.readout_threshold)
-        g0 = _finite("gaussian_g0", self.gaussian_g0)
-        if not 0 < g0 < 1:
-            raise ValueError(f"gaussian_g0 must be in (0, 1), got {g0}")
-        if _finite("reset_wait_us", self.reset_wait_us) < 0:
-            raise ValueError(f"reset_wait_us must be >= 0, got {self.reset_wait_us}")
-        if isinstance(self.awg_core, bool) or not isinstance(self.awg_core, int) \
-                or not 0 <= self.awg_core < 4:
-            raise ValueError(f"awg_core must be an HDAWG8 core 0..3, got {self.awg_core!r}")
+        validate.in_range(self.gaussian_g0, "calibration field gaussian_g0", 0.0, 1.0,
+                          lo_open=True, hi_open=True)
+        validate.number(self.reset_wait_us, "calibration field reset_wait_us", lo=0.0)
+        validate.integer(self.awg_core, "calibration field awg_core (HDAWG8 core)", lo=0, hi=3)
         self._check_sample_counts()
 
     def _check_sample_counts(self) -> None:

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 import re
 from collections.abc import Sequence
 from importlib import resources
@@ -30,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from qjax import validate as checks  # this module's own validate() checks a whole table
 from qjax.hardware.devices import MAX_CT_ENTRIES
 from qjax.hardware.waveforms import check_waveform_length, wrap_angle
 
@@ -62,10 +62,7 @@ def wrap_degrees(x):
 
 
 def _amp(value: float, where: str) -> float:
-    value = float(value)
-    if not math.isfinite(value) or abs(value) > 1.0:
-        raise ValueError(f"{where}: amplitude {value} outside [-1, 1] (AWG full scale)")
-    return value
+    return checks.in_range(float(value), f"{where}: amplitude (AWG full scale)", -1.0, 1.0)
 
 
 def make_entry(index: int, *, waveform: int, amplitude: float | None = None,
@@ -81,18 +78,14 @@ def make_entry(index: int, *, waveform: int, amplitude: float | None = None,
             generator 1 gets ``phase_deg + phase1_offset_deg``.
     """
     _index(index)
-    if isinstance(waveform, bool) or not isinstance(waveform, (int, np.integer)) \
-            or not 0 <= waveform <= 65535:
-        raise ValueError(f"entry {index}: waveform index must be an integer 0..65535")
+    checks.integer(waveform, f"entry {index}: waveform index", lo=0, hi=65535)
     entry: dict = {"index": int(index), "waveform": {"index": int(waveform)}}
     if amplitude is not None:
         a = _amp(amplitude, f"entry {index}")
         entry["amplitude0"] = {"value": a}
         entry["amplitude1"] = {"value": a}
     if phase_deg is not None:
-        p = float(phase_deg)
-        if not math.isfinite(p):
-            raise ValueError(f"entry {index}: phase must be finite, got {p}")
+        p = checks.finite(float(phase_deg), f"entry {index}: phase")
         entry["phase0"] = {"value": wrap_degrees(p)}
         entry["phase1"] = {"value": wrap_degrees(p + phase1_offset_deg)}
     return entry
@@ -106,9 +99,7 @@ def playzero_entry(index: int, length: int) -> dict:
 
 
 def _index(index) -> None:
-    if isinstance(index, bool) or not isinstance(index, (int, np.integer)) \
-            or not 0 <= index < MAX_ENTRIES:
-        raise ValueError(f"command-table entry index must be 0..{MAX_ENTRIES - 1}, got {index!r}")
+    checks.integer(index, "command-table entry index", lo=0, hi=MAX_ENTRIES - 1)
 
 
 def command_table(entries: Sequence[dict], *, header_version: str = DEFAULT_HEADER_VERSION,
@@ -153,14 +144,13 @@ def ct_entries(amplitudes, phases_rad, *, mode: str,
         out = []
         for k, (a, p) in enumerate(zip(amplitudes, deg, strict=True)):
             a = _amp(a, f"entry {k}")
-            if not math.isfinite(p):
-                raise ValueError(f"entry {k}: phase must be finite, got {p}")
+            checks.finite(p, f"entry {k}: phase")
             out.append({"index": k, "waveform": {"index": 0},
                         "amplitude0": {"value": a}, "amplitude1": {"value": a},
                         "phase0": {"value": wrap_degrees(p)},
                         "phase1": {"value": wrap_degrees(p + phase1_offset_deg)}})
         return out
-    raise ValueError(f"mode must be 'waveforms' or 'ct', got {mode!r}")
+    return checks.choice(mode, "mode", ("waveforms", "ct"))  # raises: neither mode
 
 
 def check_command_table(table: dict) -> None:
@@ -192,9 +182,7 @@ def check_command_table(table: dict) -> None:
 
 def _finite_value(field, where: str) -> None:
     value = field.get("value") if isinstance(field, dict) else None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value):
-        raise ValueError(f"{where}: value must be a finite number, got {value!r}")
+    checks.finite(value, f"{where}: value")
 
 
 def to_json(table: dict) -> str:

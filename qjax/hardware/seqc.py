@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+from qjax import validate
 from qjax.hardware.calibration import Calibration
 from qjax.hardware.waveforms import check_waveform_length
 
@@ -49,9 +50,7 @@ UHFQA_WAVE_GRANULARITY = 8
 
 def playzero_samples(us: float, sample_rate_hz: float) -> int:
     """A wait in µs as HDAWG samples, rounded to the 16-sample grid (0 stays 0; else ≥ 32)."""
-    us = float(us)
-    if not math.isfinite(us) or us < 0:
-        raise ValueError(f"a wait must be a finite number of µs >= 0, got {us}")
+    us = validate.number(float(us), "a wait (µs)", lo=0.0)
     n = round(us * 1e-6 * sample_rate_hz / 16.0) * 16
     if n == 0:
         return 0
@@ -85,14 +84,9 @@ class SeqcParams:
     sample_rate_hz: float = 2.4e9
 
     def __post_init__(self):
-        if isinstance(self.shots, bool) or not isinstance(self.shots, int) or self.shots < 1:
-            raise ValueError(f"shots must be an integer >= 1, got {self.shots!r}")
-        if self.shots > MAX_SHOTS:
-            raise ValueError(f"shots must be <= {MAX_SHOTS} (UHFQA result logger), got {self.shots}")
-        if not 1 <= self.n_pulses <= 1024:
-            raise ValueError(f"n_pulses must be 1..1024, got {self.n_pulses}")
-        if not 1 <= self.n_waveforms <= self.n_pulses:
-            raise ValueError(f"n_waveforms must be 1..n_pulses, got {self.n_waveforms}")
+        validate.positive_int(self.shots, "shots (UHFQA result logger)", hi=MAX_SHOTS)
+        validate.integer(self.n_pulses, "n_pulses", lo=1, hi=1024)
+        validate.integer(self.n_waveforms, "n_waveforms", lo=1, hi=self.n_pulses)
         check_waveform_length(self.waveform_length)
         if self.readout_samples < TRIGGER_SAMPLES + 32 or self.readout_samples % 16:
             raise ValueError(
@@ -107,8 +101,7 @@ class SeqcParams:
             raise ValueError(
                 f"UHFQA integration of {self.integration_samples} samples: must be a multiple of "
                 f"{UHFQA_WAVE_GRANULARITY} in 8..4096")
-        if self.trigger not in ("trigger", "dio"):
-            raise ValueError(f"trigger must be 'trigger' or 'dio', got {self.trigger!r}")
+        validate.choice(self.trigger, "trigger", ("trigger", "dio"))
 
 
 def seqc_params(calibration: Calibration, *, shots: int, reset_wait_us: float | None = None,
@@ -117,8 +110,7 @@ def seqc_params(calibration: Calibration, *, shots: int, reset_wait_us: float | 
     """The program parameters for a calibration, shot count, reset wait and mode."""
     cal = calibration
     wait = cal.reset_wait_us if reset_wait_us is None else reset_wait_us
-    if mode not in ("waveforms", "ct"):
-        raise ValueError(f"mode must be 'waveforms' or 'ct', got {mode!r}")
+    validate.choice(mode, "mode", ("waveforms", "ct"))
     ro = math.ceil(cal.readout_duration_us * 1e-6 * cal.sample_rate_hz / 16.0) * 16
     integ = round(cal.integration_samples / UHFQA_WAVE_GRANULARITY) * UHFQA_WAVE_GRANULARITY
     return SeqcParams(shots=shots, n_pulses=n_pulses,

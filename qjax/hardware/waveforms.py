@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from qjax import validate
 from qjax.hardware.devices import WAVEFORM_GRANULARITY, WAVEFORM_MIN_LENGTH
 from qjax.quantum.prx import wrap_angle  # the one angle wrap (re-exported for the compiler)
 
@@ -41,9 +42,7 @@ __all__ = [
 
 def check_waveform_length(n) -> int:
     """Refuse a waveform length the HDAWG cannot play (not a multiple of 16 or < 32)."""
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
-        raise TypeError(f"waveform length must be an integer number of samples, got {n!r}")
-    n = int(n)
+    n = validate.integer(n, "waveform length (samples)")
     if n < WAVEFORM_MIN_LENGTH or n % WAVEFORM_GRANULARITY:
         raise ValueError(
             f"waveform length {n} samples: HDAWG waveforms must be a multiple of "
@@ -59,8 +58,7 @@ def gaussian_envelope(n: int, g0: float = 0.003) -> np.ndarray:
     """Unit-peak truncated Gaussian ``g`` on ``n`` samples (float64, ``g(0)=1``, zero at the
     edges of the full width)."""
     n = check_waveform_length(n)
-    if not 0 < g0 < 1:
-        raise ValueError(f"g0 must be in (0, 1), got {g0}")
+    validate.in_range(g0, "g0", 0.0, 1.0, lo_open=True, hi_open=True)
     s = _sigma_over_width(g0)
     t = (np.arange(n) + 0.5) / n - 0.5
     return (np.exp(-0.5 * (t / s) ** 2) - g0) / (1.0 - g0)
@@ -93,8 +91,8 @@ def check_waveform(i, q, *, length: int | None = None, name: str = "waveform") -
     if length is not None and i.shape[0] != length:
         raise ValueError(
             f"{name}: {i.shape[0]} samples, but the program's waveform slots hold {length}")
-    if not (np.all(np.isfinite(i)) and np.all(np.isfinite(q))):
-        raise ValueError(f"{name}: samples must be finite")
+    validate.finite_array(i, f"{name}: I samples")
+    validate.finite_array(q, f"{name}: Q samples")
     peak = max(float(np.max(np.abs(i))), float(np.max(np.abs(q))))
     if peak > 1.0 + 1e-12:
         raise ValueError(f"{name}: peak |sample| {peak:.4g} exceeds the AWG full scale 1")
@@ -124,9 +122,8 @@ def drag_waveform(angle: float, phase: float, *, calibration) -> tuple[np.ndarra
 
     The angle is wrapped to (−π, π] first; then ``A = A_π·angle/π`` must lie in [−1, 1].
     """
-    angle, phase = float(angle), float(phase)
-    if not (math.isfinite(angle) and math.isfinite(phase)):
-        raise ValueError(f"PRX angle and phase must be finite, got ({angle}, {phase})")
+    angle = validate.finite(float(angle), "PRX angle")
+    phase = validate.finite(float(phase), "PRX phase")
     cal = calibration
     amp = cal.pi_amplitude * wrap_angle(angle) / math.pi
     if abs(amp) > 1.0:

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from qjax import validate
 from qjax.hardware import command_table as ct
 from qjax.hardware.artifacts import check_program, check_step, native_words
 from qjax.hardware.backend import Program, StepArtifacts
@@ -68,9 +69,8 @@ STEP_TRANSFERS = {("sequential", "waveforms"): WAVEFORM_MODE_TRANSFERS,
 def step_round_trips(plan: str = "lean", mode: str = "waveforms") -> tuple[str, ...]:
     """The names of one step's round trips under ``plan`` in ``mode`` (what
     :func:`step_plan` makes, and what the latency model counts)."""
-    if (plan, mode) not in STEP_TRANSFERS:
-        raise ValueError(f"plan must be one of {PLANS} and mode 'waveforms' or 'ct', got "
-                         f"{plan!r}, {mode!r}")
+    validate.choice(plan, "plan", PLANS)
+    validate.choice(mode, "mode", ("waveforms", "ct"))
     return STEP_TRANSFERS[(plan, mode)]
 
 
@@ -134,31 +134,18 @@ class ZhinstConfig:
                 if not _SERIAL_RE.match(serial):
                     raise ValueError(f"{name} serial must look like 'dev1234', got {serial!r}")
                 object.__setattr__(self, name, serial)
-        if not isinstance(self.host, str) or not self.host:
-            raise ValueError(f"host must be a non-empty string, got {self.host!r}")
-        if isinstance(self.port, bool) or not isinstance(self.port, int) \
-                or not 0 < self.port < 65536:
-            raise ValueError(f"port must be an integer 1..65535, got {self.port!r}")
-        if self.reference_clock not in ("external", "internal"):
-            raise ValueError(f"reference_clock must be 'external' or 'internal', got "
-                             f"{self.reference_clock!r}")
+        validate.text(self.host, "host")
+        validate.integer(self.port, "port", lo=1, hi=65535)
+        validate.choice(self.reference_clock, "reference_clock", ("external", "internal"))
         for name in ("connect_timeout_s", "hdawg_range_v", "uhfqa_output_range_v",
                      "uhfqa_input_range_v"):
-            v = float(getattr(self, name))
-            if not math.isfinite(v) or v <= 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.run_timeout_s is not None and not float(self.run_timeout_s) > 0:
-            raise ValueError(f"run_timeout_s must be > 0, got {self.run_timeout_s}")
-        if not 0.0 <= float(self.readout_amplitude) <= 1.0:
-            raise ValueError(f"readout_amplitude must be in [0, 1], got {self.readout_amplitude}")
-        if not 0 <= int(self.result_channel) < 10:
-            raise ValueError(f"result_channel must be a UHFQA channel 0..9, got "
-                             f"{self.result_channel}")
-        if not 0 <= int(self.qa_delay_samples) <= 1020:
-            raise ValueError(f"qa_delay_samples must be 0..1020, got {self.qa_delay_samples}")
-
-        if self.plan not in PLANS:
-            raise ValueError(f"plan must be one of {PLANS}, got {self.plan!r}")
+            validate.positive_float(getattr(self, name), name)
+        if self.run_timeout_s is not None and self.run_timeout_s != math.inf:  # inf: no limit
+            validate.positive_float(self.run_timeout_s, "run_timeout_s")
+        validate.in_range(self.readout_amplitude, "readout_amplitude", 0.0, 1.0)
+        validate.integer(self.result_channel, "result_channel (UHFQA channel)", lo=0, hi=9)
+        validate.integer(self.qa_delay_samples, "qa_delay_samples", lo=0, hi=1020)
+        validate.choice(self.plan, "plan", PLANS)
 
     @property
     def address(self) -> str:

@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+from qjax import validate
+
 __all__ = ["pqc_prx_pulses", "prx_sequence", "prx_sequence_jax", "single_qubit_prx", "su2_to_prx",
            "wrap_angle"]
 
@@ -116,9 +118,8 @@ def prx_sequence(beta, theta) -> list[tuple[float, float]]:
     beta = np.asarray(beta, dtype=float)
     if beta.shape != (3,):
         raise ValueError(f"prx_sequence takes beta of shape (3,), got {beta.shape}")
-    theta = float(np.asarray(theta, dtype=float))
-    if not (np.all(np.isfinite(beta)) and math.isfinite(theta)):
-        raise ValueError(f"angles must be finite, got beta={beta.tolist()}, theta={theta}")
+    validate.finite_array(beta, "beta")
+    theta = validate.finite(float(np.asarray(theta, dtype=float)), "theta")
     b1, b2, b3 = (float(v) for v in beta)
     return [(float(a), float(p)) for a, p in pqc_prx_pulses(b1, b2, b3, theta)]
 

@@ -54,7 +54,8 @@ def test_bad_waveforms_rejected_before_upload():
                           "slots hold 288"),
                          ({0: (np.full(288, 1.2), z(288)), 1: good.waveforms[1],
                            2: good.waveforms[2]}, "full scale"),
-                         ({7: good.waveforms[0]}, "not a slot"),
+                         ({7: good.waveforms[0]},
+                          r"waveform slot must be an integer in \[0, \d+\], got 7"),
                          ({}, "never uploaded")]:
         with pytest.raises(ValueError, match=match):
             check_step(prog, with_waves(waves))

@@ -52,7 +52,7 @@ def test_json_and_yaml_round_trip(tmp_path):
     ({"pulse_duration_ns": 10.0}, "multiple of 16"),
     ({"pulse_duration_ns": 120.1}, "not an integer"),
     ({"readout_duration_us": 5.0}, "at most 4096"),
-    ({"drive_frequency_hz": -1.0}, "> 0"),
+    ({"drive_frequency_hz": -1.0}, r"drive_frequency_hz must be a finite number in \(0, inf\)"),
     ({"gaussian_g0": 1.5}, "g0"),
     ({"awg_core": 4}, "awg_core"),
 ])
@@ -66,6 +66,6 @@ def test_unknown_field_and_bad_text():
         Calibration.from_json('{"pi_amp": 0.5}')
     with pytest.raises(ValueError, match="not valid JSON"):
         Calibration.from_json("{not json")
-    with pytest.raises(TypeError):
+    with pytest.raises(ValueError, match="pi_amplitude must be a finite number"):
         Calibration(pi_amplitude="0.5")
     assert np.isfinite(Calibration().rabi_hz_per_unit_amplitude)

@@ -71,9 +71,11 @@ def test_playzero_entry_and_limits():
     assert zhinst_accepts(ok)
     with pytest.raises(ValueError, match="at most 1024"):
         ct.command_table([ct.make_entry(k % 1024, waveform=0) for k in range(1025)])
-    with pytest.raises(ValueError, match="0..1023"):
+    with pytest.raises(ValueError,
+                       match=r"entry index must be an integer in \[0, 1023\], got 1024"):
         ct.make_entry(1024, waveform=0)
-    with pytest.raises(ValueError, match="outside"):
+    with pytest.raises(ValueError,
+                       match=r"amplitude \(AWG full scale\) must be a finite number in \[-1, 1\]"):
         ct.make_entry(0, waveform=0, amplitude=1.01)
     with pytest.raises(ValueError, match="multiple of 16"):
         ct.playzero_entry(0, 100)

@@ -61,11 +61,11 @@ def test_builder_rejects_what_the_compiler_would_silently_pad():
             S.SeqcParams(shots=10, waveform_length=n)
     with pytest.raises(ValueError, match="shots"):
         S.SeqcParams(shots=0)
-    with pytest.raises(ValueError, match="shots"):
+    with pytest.raises(ValueError, match=r"shots \(UHFQA result logger\) .*1048576\]"):
         S.SeqcParams(shots=2**21)
     with pytest.raises(ValueError, match="reset wait"):
         S.SeqcParams(shots=10, reset_samples=20)
-    with pytest.raises(ValueError, match=">= 0"):
+    with pytest.raises(ValueError, match=r"wait \(µs\) must be a finite number in \[0, inf\)"):
         S.playzero_samples(-1.0, 2.4e9)
     with pytest.raises(ValueError, match="does not compile"):
         S.compile_hdawg("this is not seqc")

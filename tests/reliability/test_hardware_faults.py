@@ -62,7 +62,8 @@ def test_non_finite_waveform_samples_are_refused_before_writing(tmp_path):
     bad = dataclasses.replace(step, waveforms={**step.waveforms, 1: (i, np.where(
         np.arange(len(q)) == 7, np.nan, q))})
     out = tmp_path / "dry"
-    with pytest.raises(ValueError, match="waveform 1: samples must be finite"):
+    with pytest.raises(ValueError,
+                       match=r"waveform 1: Q samples must be finite, got nan at index \(7,\)"):
         write_dry_run(out, prog, bad)
     assert not out.exists()
     with pytest.raises(ValueError, match="finite"):
