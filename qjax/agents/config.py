@@ -145,8 +145,7 @@ class TrainConfig:
                                validate.positive_float(self.max_grad_norm, "max_grad_norm"))
         object.__setattr__(self, "entropy_coef",
                            validate.number(self.entropy_coef, "entropy_coef", lo=0.0))
-        if not isinstance(self.normalize_returns, bool):
-            raise TypeError(f"normalize_returns must be a bool, got {self.normalize_returns!r}")
+        validate.boolean(self.normalize_returns, "normalize_returns")
         validate.boolean(self.mitigate, "mitigate")
         if self.mitigate and self.noise is None:
             raise ValueError("mitigate=True needs a noise profile")

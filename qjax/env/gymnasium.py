@@ -33,6 +33,7 @@ except ImportError as e:
     raise ImportError("qjax.env.gymnasium needs gymnasium >= 1.0: pip install "
                       "'gymnasium>=1.0,<2' (it is in qjax's dev extra)") from e
 
+from qjax import validate
 from qjax.env.cartpole import CartPoleParams, CartPoleState, observation, paper_frequency, step
 
 __all__ = ["ENV_ID", "CartPoleEnv", "CartPoleVectorEnv"]
@@ -124,8 +125,7 @@ class CartPoleVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 1, frequency_hz: float = 50.0,
                  episode_seconds: float = 10.0, render_mode: str | None = None, **params):
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        num_envs = validate.positive_int(num_envs, "num_envs")
         if render_mode is not None:
             raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
         self.num_envs = num_envs

@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 
+from qjax import validate
 from qjax.hardware import command_table as ct
 from qjax.hardware import seqc
 from qjax.hardware.backend import Mode, Program, StepArtifacts
@@ -103,8 +104,7 @@ class StepCompiler:
         """
         cal = self.calibration
         wait = cal.reset_wait_us if reset_wait_us is None else float(reset_wait_us)
-        if not math.isfinite(wait) or wait < 0:
-            raise ValueError(f"reset_wait_us must be a finite number >= 0, got {reset_wait_us}")
+        validate.number(wait, "reset_wait_us", lo=0.0)
         p = seqc.seqc_params(cal, shots=shots, reset_wait_us=wait, mode=self.mode,
                              trigger=self.trigger)
         waveforms = {}

@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from qjax import validate
 from qjax.hardware.artifacts import check_program
 from qjax.hardware.backend import ExecResult, Program, StepArtifacts
 
@@ -115,8 +116,7 @@ class IQMBackend:
             raise ValueError(f"unknown circuit {circuit!r}; valid: {', '.join(CIRCUITS)}")
         if fake not in FAKE_BACKENDS:
             raise ValueError(f"unknown fake backend {fake!r}; valid: {', '.join(FAKE_BACKENDS)}")
-        if optimization_level not in (0, 1, 2, 3):
-            raise ValueError(f"optimization_level must be 0..3, got {optimization_level!r}")
+        validate.integer(optimization_level, "optimization_level", lo=0, hi=3)
         self.url, self.quantum_computer, self._token = url, quantum_computer, token
         self.fake, self.qubit, self.circuit = fake, qubit, circuit
         self.optimization_level = optimization_level

@@ -109,9 +109,7 @@ class ShotPhysics:
     reset_wait_s: float = 220e-6
 
     def __post_init__(self):
-        if isinstance(self.n_pulses, bool) or not isinstance(self.n_pulses, int) \
-                or self.n_pulses < 0:
-            raise ValueError(f"n_pulses must be an integer >= 0, got {self.n_pulses!r}")
+        validate.nonneg_int(self.n_pulses, "n_pulses")
         _pos("pulse_duration_s", self.pulse_duration_s)
         _pos("readout_duration_s", self.readout_duration_s)
         _pos("reset_wait_s", self.reset_wait_s)
@@ -148,9 +146,7 @@ class StepTraffic:
 
     def __post_init__(self):
         for name in ("waveform_bytes", "command_table_bytes"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
+            validate.nonneg_int(getattr(self, name), name)
         object.__setattr__(self, "transfers", tuple(str(t) for t in self.transfers))
 
     @property
@@ -302,8 +298,7 @@ class LatencyModel:
 
 
 def _shots(shots) -> int:
-    if isinstance(shots, bool) or int(shots) != shots or shots < 1:
-        raise ValueError(f"shots must be an integer >= 1, got {shots!r}")
+    validate.array_in_range(shots, "shots", lo=1, whole=True)  # 8 or 8.0
     return int(shots)
 
 

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qjax import validate
 from qjax.quantum import _simulate as sim
 from qjax.quantum.sampling import binomial
 
@@ -78,9 +79,7 @@ def flat_probs(circuit, A, noise):
 
 
 def check_shot_count(shots) -> int:
-    if isinstance(shots, bool) or not isinstance(shots, (int, np.integer)) or shots < 1:
-        raise ValueError(f"shots must be a positive integer, got {shots!r}")
-    return int(shots)
+    return validate.positive_int(shots, "shots")
 
 
 def sample(key, p, shots):

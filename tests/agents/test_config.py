@@ -22,7 +22,7 @@ from qjax.quantum.sampling import MAX_N
     ({"huber_delta": -1.0}, "huber_delta"), ({"frequency_hz": 0.0}, "frequency_hz"),
     ({"solve_window": 0}, "solve_window"), ({"adam_b1": 1.0}, "adam_b1"),
     ({"frequency_hz": 1e9}, "steps per episode"),
-    ({"mitigate": 1}, "mitigate"),
+    ({"mitigate": 1}, "mitigate"), ({"normalize_returns": 1}, "normalize_returns"),
 ])
 def test_bad_fields_are_refused_naming_the_field_and_limit(kw, message):
     with pytest.raises(ValueError, match=message):
