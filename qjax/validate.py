@@ -57,9 +57,17 @@ INT32_MAX = 2**31 - 1
 SEED_MAX = 2**32 - 1
 
 
-def _interval(lo, hi, lo_open: bool, hi_open: bool) -> str:
-    left = "(" if lo_open or lo is None else "["
-    right = ")" if hi_open or hi is None else "]"
+def _show(value: Any, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a message stays one short line even
+    for a megabyte string read from a file)."""
+    r = repr(value)
+    return r if len(r) <= limit else r[:limit - 3] + "..."
+
+
+def _interval(lo, hi, lo_open: bool, hi_open: bool, allow_inf: bool = False) -> str:
+    # an unbounded end is open, unless infinities are admitted
+    left = "(" if lo_open or (lo is None and not allow_inf) else "["
+    right = ")" if hi_open or (hi is None and not allow_inf) else "]"
     lo_s = "-inf" if lo is None else f"{lo:g}" if isinstance(lo, float) else str(lo)
     hi_s = "inf" if hi is None else f"{hi:g}" if isinstance(hi, float) else str(hi)
     return f"{left}{lo_s}, {hi_s}{right}"
@@ -79,7 +87,7 @@ def integer(value: Any, name: str, *, lo: int | None = None, hi: int | None = No
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral,
                                                                      np.integer)):
         raise ValueError(f"{name} must be an integer in {_interval(lo, hi, False, False)}, "  # noqa: TRY004
-                         f"got {value!r}")
+                         f"got {_show(value)}")
     v = int(value)
     if not _bounds_ok(v, lo, hi, False, False):
         raise ValueError(f"{name} must be an integer in {_interval(lo, hi, False, False)}, "
@@ -98,18 +106,21 @@ def nonneg_int(value: Any, name: str, *, hi: int | None = None) -> int:
 
 
 def number(value: Any, name: str, *, lo: float | None = None, hi: float | None = None,
-           lo_open: bool = False, hi_open: bool = False) -> float:
+           lo_open: bool = False, hi_open: bool = False, allow_inf: bool = False) -> float:
     """A finite real number as ``float``, inside the interval the bounds give.
 
-    ``lo_open`` / ``hi_open`` exclude the bound itself. NaN and infinities are refused.
+    ``lo_open`` / ``hi_open`` exclude the bound itself. NaN is refused, and so are
+    infinities unless ``allow_inf`` (and the bounds) admit them.
     """
-    ivl = _interval(lo, hi, lo_open, hi_open)
+    ivl = _interval(lo, hi, lo_open, hi_open, allow_inf)
+    kind = "a number" if allow_inf else "a finite number"
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real,
                                                                      np.integer, np.floating)):
-        raise ValueError(f"{name} must be a finite number in {ivl}, got {value!r}")  # noqa: TRY004
+        raise ValueError(f"{name} must be {kind} in {ivl}, got {_show(value)}")  # noqa: TRY004
     v = float(value)
-    if not math.isfinite(v) or not _bounds_ok(v, lo, hi, lo_open, hi_open):
-        raise ValueError(f"{name} must be a finite number in {ivl}, got {v!r}")
+    if math.isnan(v) or (math.isinf(v) and not allow_inf) \
+            or not _bounds_ok(v, lo, hi, lo_open, hi_open):
+        raise ValueError(f"{name} must be {kind} in {ivl}, got {v!r}")
     return v
 
 
@@ -162,9 +173,7 @@ def array_in_range(value: Any, name: str, *, lo: float | None = None,
     first offending element and, for an array, its index.
     """
     arr = _real_array(value, name, np.float64)
-    ivl = _interval(lo, hi, lo_open, hi_open)
-    if allow_inf:  # an unbounded end is then closed: inf itself is admitted
-        ivl = ivl.replace("(-inf", "[-inf").replace("inf)", "inf]")
+    ivl = _interval(lo, hi, lo_open, hi_open, allow_inf)
     ok = ~np.isnan(arr) if allow_inf else np.isfinite(arr)
     if lo is not None:
         ok &= arr > lo if lo_open else arr >= lo
@@ -185,14 +194,14 @@ def array_in_range(value: Any, name: str, *, lo: float | None = None,
 def boolean(value: Any, name: str) -> bool:
     """A ``bool`` (NumPy bools included); refuses 0/1 and strings."""
     if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be true or false, got {value!r}")  # noqa: TRY004
+        raise ValueError(f"{name} must be true or false, got {_show(value)}")  # noqa: TRY004
     return bool(value)
 
 
 def text(value: Any, name: str) -> str:
     """A non-empty ``str`` (a name, a host); refuses other types and ``""``."""
     if not isinstance(value, str) or not value:
-        raise ValueError(f"{name} must be a non-empty string, got {value!r}")
+        raise ValueError(f"{name} must be a non-empty string, got {_show(value)}")
     return value
 
 
@@ -201,7 +210,7 @@ def choice(value: Any, name: str, options: Iterable) -> Any:
     options = list(options)
     if value not in options:
         raise ValueError(f"{name} must be one of {', '.join(map(str, options))}, "
-                         f"got {value!r}")
+                         f"got {_show(value)}")
     return value
 
 

@@ -72,3 +72,15 @@ def test_text_is_a_non_empty_str():
     for bad in ("", None, 3, b"QB3", ["QB3"]):
         with pytest.raises(ValueError, match=r"^qubit must be a non-empty string, got "):
             validate.text(bad, "qubit")
+
+
+def test_allow_inf_and_long_values_in_messages():
+    assert validate.number(math.inf, "t1_ns", lo=0.0, lo_open=True, allow_inf=True) == math.inf
+    for bad in (math.nan, -1.0):
+        with pytest.raises(ValueError, match=r"^t1_ns must be a number in \(0, inf\], got "):
+            validate.number(bad, "t1_ns", lo=0.0, lo_open=True, allow_inf=True)
+    with pytest.raises(ValueError, match=r"^x must be a finite number in \(-inf, inf\)"):
+        validate.number(math.inf, "x")
+    with pytest.raises(ValueError) as e:
+        validate.number("A" * 10**6, "x")
+    assert len(str(e.value)) < 120 and str(e.value).endswith("...")

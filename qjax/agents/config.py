@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 from qjax import validate
@@ -66,9 +65,7 @@ def _noise_from_json(d: Any) -> Any:
     values = {}
     for k, v in fields.items():
         # T1 and T2 may be infinite (no relaxation); the profile checks the physics
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
-            raise ValueError(f"noise field {k} must be a number, got {str(v)[:40]!r}")
-        values[k] = float(v)
+        values[k] = validate.number(v, f"noise field {k}", allow_inf=True)
     return cls(**values)
 
 

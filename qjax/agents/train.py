@@ -377,9 +377,7 @@ def _check_batch(configs: list, seeds: Sequence[int], chunk_episodes) -> list[in
         if static_config([c])[0] != static or c.episodes != configs[0].episodes:
             raise ValueError("train_batch configs may differ only in "
                              + ", ".join(_ARRAY_LEAVES))
-    if isinstance(chunk_episodes, bool) or not isinstance(chunk_episodes, int) \
-            or chunk_episodes <= 0:
-        raise ValueError(f"chunk_episodes must be a positive integer, got {chunk_episodes!r}")
+    validate.positive_int(chunk_episodes, "chunk_episodes")
     return seeds
 
 
