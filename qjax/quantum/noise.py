@@ -99,6 +99,13 @@ _LIMITS = {"t1_ns": {"lo": 0.0, "lo_open": True, "allow_inf": True},
            "p1_given_0": {"lo": 0.0, "hi": 1.0}, "p0_given_1": {"lo": 0.0, "hi": 1.0}}
 
 
+def _first(mask: np.ndarray) -> tuple[tuple[int, ...], str]:
+    """The index of the first true element of ``mask``, and " at index ..." for a message
+    (empty for a 0-d mask), so that a batched profile's refusal stays one line."""
+    i = tuple(int(k) for k in np.argwhere(mask)[0])
+    return i, f" at index {i}" if mask.ndim else ""
+
+
 def _is_concrete_number(x) -> bool:
     if isinstance(x, bool):
         return False
@@ -163,13 +170,17 @@ class NoiseProfile:
         """Raise ``ValueError`` unless every value is physical; returns ``self``."""
         v = {f: validate.array_in_range(getattr(self, f), f"NoiseProfile.{f}", **_LIMITS[f])
              for f in _FIELDS}
-        if np.any(v["t2_ns"] > 2.0 * v["t1_ns"]):
+        t1, t2 = np.broadcast_arrays(v["t1_ns"], v["t2_ns"])
+        if np.any(t2 > 2.0 * t1):
+            i, at = _first(t2 > 2.0 * t1)
             raise ValueError(f"NoiseProfile needs T2 <= 2 T1 (a physical qubit), got "
-                             f"t2_ns={v['t2_ns']} > 2 * t1_ns={2.0 * v['t1_ns']}")
-        if np.any(v["p1_given_0"] + v["p0_given_1"] >= 1):
+                             f"t2_ns={t2[i]:g} > 2 * t1_ns={2.0 * t1[i]:g}{at}")
+        e0, e1 = np.broadcast_arrays(v["p1_given_0"], v["p0_given_1"])
+        if np.any(e0 + e1 >= 1):
+            i, at = _first(e0 + e1 >= 1)
             raise ValueError("NoiseProfile readout needs p1_given_0 + p0_given_1 < 1 (the "
                              "confusion matrix must be invertible and not flip outcomes), got "
-                             f"{v['p1_given_0']} + {v['p0_given_1']}")
+                             f"{e0[i]:g} + {e1[i]:g}{at}")
         return self
 
     # ------------------------------------------------------------------ presets

@@ -372,6 +372,17 @@ def test_invalid_profiles_are_refused(overrides, match):
         NoiseProfile.fake_adonis("QB3").replace(**overrides)
 
 
+def test_a_batched_profile_is_refused_in_one_line_naming_the_element():
+    p = NoiseProfile.fake_adonis("QB3")
+    for field, value, says in (("t2_ns", 1e9, "T2 <= 2 T1"), ("p1_given_0", 0.96, "invertible"),
+                               ("depolarizing", 2.0, "depolarizing")):
+        batch = np.full(50, float(getattr(p, field)))
+        batch[37] = value
+        with pytest.raises(ValueError, match=rf"{says}.* at index \(37,\)$") as e:
+            p.replace(**{field: batch})
+        assert "\n" not in str(e.value)
+
+
 def test_prob_one_refuses_non_profile():
     with pytest.raises(TypeError, match="NoiseProfile"):
         qn.prob_one(np.zeros(3), 0.0, {"t1_ns": 1.0})
