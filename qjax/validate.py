@@ -7,6 +7,7 @@ names the field and the limit::
     episodes = validate.positive_int(episodes, "episodes", hi=validate.INT32_MAX)
     gamma = validate.in_range(gamma, "gamma", 0.0, 1.0)
     seeds = validate.seed_list(seeds)
+    t1 = validate.array_in_range(t1, "t1_ns", lo=0.0, lo_open=True, allow_inf=True)
 
 Every refusal is a ``ValueError`` (a wrong type included), so a caller catches one type.
 Booleans are never accepted as numbers (``True`` is an ``int`` in Python). The ``parse_*``
@@ -30,6 +31,7 @@ import numpy as np
 __all__ = [
     "INT32_MAX",
     "SEED_MAX",
+    "array_in_range",
     "boolean",
     "choice",
     "finite",
@@ -44,6 +46,7 @@ __all__ = [
     "positive_int",
     "seed",
     "seed_list",
+    "text",
     "writable_dir",
 ]
 
@@ -54,9 +57,17 @@ INT32_MAX = 2**31 - 1
 SEED_MAX = 2**32 - 1
 
 
-def _interval(lo, hi, lo_open: bool, hi_open: bool) -> str:
-    left = "(" if lo_open or lo is None else "["
-    right = ")" if hi_open or hi is None else "]"
+def _show(value: Any, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a message stays one short line even
+    for a megabyte string read from a file)."""
+    r = repr(value)
+    return r if len(r) <= limit else r[:limit - 3] + "..."
+
+
+def _interval(lo, hi, lo_open: bool, hi_open: bool, allow_inf: bool = False) -> str:
+    # an unbounded end is open, unless infinities are admitted
+    left = "(" if lo_open or (lo is None and not allow_inf) else "["
+    right = ")" if hi_open or (hi is None and not allow_inf) else "]"
     lo_s = "-inf" if lo is None else f"{lo:g}" if isinstance(lo, float) else str(lo)
     hi_s = "inf" if hi is None else f"{hi:g}" if isinstance(hi, float) else str(hi)
     return f"{left}{lo_s}, {hi_s}{right}"
@@ -76,7 +87,7 @@ def integer(value: Any, name: str, *, lo: int | None = None, hi: int | None = No
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral,
                                                                      np.integer)):
         raise ValueError(f"{name} must be an integer in {_interval(lo, hi, False, False)}, "  # noqa: TRY004
-                         f"got {value!r}")
+                         f"got {_show(value)}")
     v = int(value)
     if not _bounds_ok(v, lo, hi, False, False):
         raise ValueError(f"{name} must be an integer in {_interval(lo, hi, False, False)}, "
@@ -95,18 +106,21 @@ def nonneg_int(value: Any, name: str, *, hi: int | None = None) -> int:
 
 
 def number(value: Any, name: str, *, lo: float | None = None, hi: float | None = None,
-           lo_open: bool = False, hi_open: bool = False) -> float:
+           lo_open: bool = False, hi_open: bool = False, allow_inf: bool = False) -> float:
     """A finite real number as ``float``, inside the interval the bounds give.
 
-    ``lo_open`` / ``hi_open`` exclude the bound itself. NaN and infinities are refused.
+    ``lo_open`` / ``hi_open`` exclude the bound itself. NaN is refused, and so are
+    infinities unless ``allow_inf`` (and the bounds) admit them.
     """
-    ivl = _interval(lo, hi, lo_open, hi_open)
+    ivl = _interval(lo, hi, lo_open, hi_open, allow_inf)
+    kind = "a number" if allow_inf else "a finite number"
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real,
                                                                      np.integer, np.floating)):
-        raise ValueError(f"{name} must be a finite number in {ivl}, got {value!r}")  # noqa: TRY004
+        raise ValueError(f"{name} must be {kind} in {ivl}, got {_show(value)}")  # noqa: TRY004
     v = float(value)
-    if not math.isfinite(v) or not _bounds_ok(v, lo, hi, lo_open, hi_open):
-        raise ValueError(f"{name} must be a finite number in {ivl}, got {v!r}")
+    if math.isnan(v) or (math.isinf(v) and not allow_inf) \
+            or not _bounds_ok(v, lo, hi, lo_open, hi_open):
+        raise ValueError(f"{name} must be {kind} in {ivl}, got {v!r}")
     return v
 
 
@@ -126,29 +140,69 @@ def in_range(value: Any, name: str, lo: float, hi: float, *, lo_open: bool = Fal
     return number(value, name, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open)
 
 
-def finite_array(value: Any, name: str, *, dtype=np.float64) -> np.ndarray:
-    """``value`` as a NumPy array of real numbers, refusing NaN and infinities."""
+def _real_array(value: Any, name: str, dtype) -> np.ndarray:
     try:
         arr = np.asarray(value)
         if arr.dtype == np.bool_ or not (np.issubdtype(arr.dtype, np.integer)
                                          or np.issubdtype(arr.dtype, np.floating)):
             raise TypeError
-        arr = arr.astype(dtype)
+        return arr.astype(dtype)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be an array of real numbers, got "
                          f"{type(value).__name__}") from None
+
+
+def finite_array(value: Any, name: str, *, dtype=np.float64) -> np.ndarray:
+    """``value`` as a NumPy array of real numbers, refusing NaN and infinities."""
+    arr = _real_array(value, name, dtype)
     bad = ~np.isfinite(arr)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ValueError(f"{name} must be finite, got {arr[idx]!r} at index {idx}")
+        raise ValueError(f"{name} must be finite, got {float(arr[idx])!r} at index {idx}")
+    return arr
+
+
+def array_in_range(value: Any, name: str, *, lo: float | None = None,
+                   hi: float | None = None, lo_open: bool = False, hi_open: bool = False,
+                   allow_inf: bool = False, whole: bool = False) -> np.ndarray:
+    """``value`` (a number or an array of them) as a float64 NumPy array whose every
+    element lies in the interval the bounds give (see :func:`number`).
+
+    NaN is always refused, ``+-inf`` unless ``allow_inf`` (and the bounds) admit it;
+    ``whole`` asks for integral values (``1024`` or ``1024.0``). A refusal names the
+    first offending element and, for an array, its index.
+    """
+    arr = _real_array(value, name, np.float64)
+    ivl = _interval(lo, hi, lo_open, hi_open, allow_inf)
+    ok = ~np.isnan(arr) if allow_inf else np.isfinite(arr)
+    if lo is not None:
+        ok &= arr > lo if lo_open else arr >= lo
+    if hi is not None:
+        ok &= arr < hi if hi_open else arr <= hi
+    if whole:
+        ok &= np.isfinite(arr) & (arr == np.round(arr))
+    if not ok.all():
+        idx = tuple(int(i) for i in np.argwhere(~ok)[0])
+        at = f" at index {idx}" if arr.ndim else ""
+        kind = "a whole number" if whole else "a number" if allow_inf else "a finite number"
+        x = float(arr[idx])
+        raise ValueError(f"{name} must be {kind} in {ivl}, "
+                         f"got {int(x) if x.is_integer() else x!r}{at}")
     return arr
 
 
 def boolean(value: Any, name: str) -> bool:
     """A ``bool`` (NumPy bools included); refuses 0/1 and strings."""
     if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be true or false, got {value!r}")  # noqa: TRY004
+        raise ValueError(f"{name} must be true or false, got {_show(value)}")  # noqa: TRY004
     return bool(value)
+
+
+def text(value: Any, name: str) -> str:
+    """A non-empty ``str`` (a name, a host); refuses other types and ``""``."""
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{name} must be a non-empty string, got {_show(value)}")
+    return value
 
 
 def choice(value: Any, name: str, options: Iterable) -> Any:
@@ -156,7 +210,7 @@ def choice(value: Any, name: str, options: Iterable) -> Any:
     options = list(options)
     if value not in options:
         raise ValueError(f"{name} must be one of {', '.join(map(str, options))}, "
-                         f"got {value!r}")
+                         f"got {_show(value)}")
     return value
 
 

@@ -355,21 +355,32 @@ def test_unknown_preset_lists_valid_names():
 
 
 @pytest.mark.parametrize("overrides, match", [
-    ({"t1_ns": -1.0}, "t1_ns must be > 0"),
-    ({"t2_ns": 0.0}, "t2_ns must be > 0"),
+    ({"t1_ns": -1.0}, r"t1_ns must be a number in \(0, inf\], got -1$"),
+    ({"t2_ns": 0.0}, r"t2_ns must be a number in \(0, inf\], got 0$"),
     ({"t2_ns": 60000.0}, "T2 <= 2 T1"),
     ({"gate_ns": -40.0}, "gate_ns"),
     ({"gate_ns": math.inf}, "gate_ns"),
-    ({"depolarizing": 1.5}, r"\[0, 4/3\]"),
-    ({"depolarizing": -0.1}, r"\[0, 4/3\]"),
-    ({"p1_given_0": 1.2}, r"p1_given_0 is a probability"),
-    ({"p0_given_1": -0.01}, r"p0_given_1 is a probability"),
+    ({"depolarizing": 1.5}, r"depolarizing must be a finite number in \[0, 1\.33333\]"),
+    ({"depolarizing": -0.1}, r"depolarizing .*got -0\.1$"),
+    ({"p1_given_0": 1.2}, r"p1_given_0 must be a finite number in \[0, 1\]"),
+    ({"p0_given_1": -0.01}, r"p0_given_1 must be a finite number in \[0, 1\]"),
     ({"p1_given_0": 0.6, "p0_given_1": 0.5}, "invertible"),
-    ({"t1_ns": math.nan}, "NaN"),
+    ({"t1_ns": math.nan}, r"t1_ns must be a number in \(0, inf\], got nan"),
 ])
 def test_invalid_profiles_are_refused(overrides, match):
     with pytest.raises(ValueError, match=match):
         NoiseProfile.fake_adonis("QB3").replace(**overrides)
+
+
+def test_a_batched_profile_is_refused_in_one_line_naming_the_element():
+    p = NoiseProfile.fake_adonis("QB3")
+    for field, value, says in (("t2_ns", 1e9, "T2 <= 2 T1"), ("p1_given_0", 0.96, "invertible"),
+                               ("depolarizing", 2.0, "depolarizing")):
+        batch = np.full(50, float(getattr(p, field)))
+        batch[37] = value
+        with pytest.raises(ValueError, match=rf"{says}.* at index \(37,\)$") as e:
+            p.replace(**{field: batch})
+        assert "\n" not in str(e.value)
 
 
 def test_prob_one_refuses_non_profile():
