@@ -36,9 +36,9 @@ from qjax.agents.state import BlockLayout, TrainState
 from qjax.env import reset, step
 from qjax.quantum.sampling import binomial_uniforms
 
-__all__ = ["ActorInputs", "Collected", "CriticInputs", "EpisodeKeys", "Rollout",
-           "Transition", "any_agent", "episode_keys", "keeps_pqc_estimates", "make_collect",
-           "make_rollout"]
+__all__ = ["ActorInputs", "CollectStages", "Collected", "CriticInputs", "EpisodeKeys",
+           "Rollout", "Transition", "any_agent", "episode_keys", "keeps_pqc_estimates",
+           "make_collect", "make_collect_stages", "make_rollout"]
 
 
 class EpisodeKeys(NamedTuple):
@@ -250,17 +250,28 @@ class Collected(NamedTuple):
     max_abs_logit: jax.Array
 
 
-def make_collect(config: TrainConfig, actor, critic):
-    """The rollout stage: ``collect(state, axis_name=None) -> Collected`` (COLLECT, RETURNS).
+class CollectStages(NamedTuple):
+    """The rollout stage in two halves (:func:`make_collect_stages`).
 
-    RETURNS: ``R_k = r_k + γ R_{k+1} (1 - d_k)`` backwards from ``R_T = V(s_T)`` (counts on
-    truncation, vanishes on termination), standardised over the valid steps when
-    ``normalize_returns``. SOLVED: this episode's return completes the window of
-    ``solve_window`` perfect episodes (the agent's update is then skipped).
+    Attributes:
+        rollout: ``(state, axis_name=None) -> Rollout``, COLLECT (the episode's loop).
+        finish: ``(state, ro, t_end) -> Collected``, RETURNS and the blocked update inputs;
+            ``t_end`` (unbatched) is the batch's longest episode, ``max`` of the agents'
+            lengths (the update's active blocks end there).
     """
+
+    rollout: Any
+    finish: Any
+
+
+def make_collect_stages(config: TrainConfig, actor, critic) -> CollectStages:
+    """The rollout stage's two halves (:class:`CollectStages`): ``finish(state,
+    rollout(state, axis_name), t_end)`` is :func:`make_collect`'s ``collect``. Split, the
+    loop can run on groups of agents (each group's loop ends at its own longest episode,
+    its padded steps past that hold zeros) while ``finish`` sees the whole batch."""
     block, n_blocks, _ = BlockLayout.of(config)
     max_return = config.env_params.max_return
-    rollout = make_rollout(config, actor)
+    run = make_rollout(config, actor)
 
     def blocked(x):
         return x.reshape((n_blocks, block) + x.shape[1:])
@@ -268,11 +279,14 @@ def make_collect(config: TrainConfig, actor, critic):
     def block_keys(key: jax.Array) -> jax.Array:
         return jax.vmap(functools.partial(jax.random.fold_in, key))(jnp.arange(n_blocks))
 
-    def collect(state: TrainState, axis_name=None) -> Collected:
+    def rollout(state: TrainState, axis_name=None) -> Rollout:
+        # COLLECT TRAJECTORY (actor only)
+        return run(state.actor_params, episode_keys(state.key_data, state.episode),
+                   axis_name)
+
+    def finish(state: TrainState, ro: Rollout, t_end: jax.Array) -> Collected:
         hp = state.hparams
         keys = episode_keys(state.key_data, state.episode)
-        # COLLECT TRAJECTORY (actor only)
-        ro = rollout(state.actor_params, keys, axis_name)
         traj = ro.traj
         length = jnp.sum(traj.valid.astype(jnp.int32))
         ret = jnp.sum(traj.reward)
@@ -283,7 +297,7 @@ def make_collect(config: TrainConfig, actor, critic):
         v_final = critic.apply(state.critic_params, ro.final_obs,
                                jax.random.fold_in(keys.critic_pqc, n_blocks))
         returns = discounted_returns(traj.reward, traj.terminated, traj.valid, v_final,
-                                     hp.gamma, length=ro.t_end)
+                                     hp.gamma, length=t_end)
         returns = jnp.where(hp.normalize_returns > 0.5,
                             normalize_over_valid(returns, traj.valid), returns)
 
@@ -300,12 +314,30 @@ def make_collect(config: TrainConfig, actor, critic):
                                action=blocked(traj.action), weight=blocked(weight),
                                pqc_out=blocked(traj.pqc_out),
                                entropy_coef=per_block(hp.entropy_coef))
-        # t_end is the same for the whole batch; the agent's own blocks end at its length
+        # the agent's own blocks end at its length
         return Collected(critic=critic_in, actor=actor_in, returns=returns,
-                         active=jnp.arange(n_blocks) * block < ro.t_end,
+                         active=jnp.arange(n_blocks) * block < t_end,
                          own_blocks=jnp.where(now_solved, 0, -(-length // block)),
                          ret=ret, length=length, streak=streak, now_solved=now_solved,
                          entropy=ro.entropy_sum / n_valid,
                          max_abs_logit=ro.max_abs_logit)
+
+    return CollectStages(rollout, finish)
+
+
+def make_collect(config: TrainConfig, actor, critic):
+    """The rollout stage: ``collect(state, axis_name=None) -> Collected`` (COLLECT, RETURNS).
+
+    RETURNS: ``R_k = r_k + γ R_{k+1} (1 - d_k)`` backwards from ``R_T = V(s_T)`` (counts on
+    truncation, vanishes on termination), standardised over the valid steps when
+    ``normalize_returns``. SOLVED: this episode's return completes the window of
+    ``solve_window`` perfect episodes (the agent's update is then skipped).
+    """
+    stages = make_collect_stages(config, actor, critic)
+
+    def collect(state: TrainState, axis_name=None) -> Collected:
+        # under vmap with axis_name the loop's t_end is the batch's (unbatched)
+        ro = stages.rollout(state, axis_name)
+        return stages.finish(state, ro, ro.t_end)
 
     return collect

@@ -42,7 +42,7 @@ import optax
 from jax import lax
 
 from qjax import validate
-from qjax.agents.acting import Transition, make_collect
+from qjax.agents.acting import CollectStages, Transition, make_collect_stages
 from qjax.agents.config import TrainConfig
 from qjax.agents.state import (
     BlockLayout,
@@ -112,12 +112,18 @@ class AgentFns(NamedTuple):
             up to the batch's longest episode.
         packed_episode_step: ``(states) -> (states, EpisodeMetrics)`` on the batch (agent
             axis leading), the update packed over each agent's own blocks.
+        grouped_episode_step: ``(states) -> (states, EpisodeMetrics)`` on the batch: the
+            episode's loop on groups of agents in turn (:func:`grouped_rollout`), then
+            ``episode_step``'s returns and update on the whole batch (the same results).
+        stages: ``collect``'s halves (:class:`~qjax.agents.acting.CollectStages`).
     """
 
     init_state: Callable
     collect: Callable
     episode_step: Callable
     packed_episode_step: Callable
+    grouped_episode_step: Callable
+    stages: CollectStages
 
 
 def agent_fns(config: TrainConfig, options: UpdateOptions | None = None) -> AgentFns:
@@ -127,7 +133,12 @@ def agent_fns(config: TrainConfig, options: UpdateOptions | None = None) -> Agen
     (default: those ``config`` needs) says which optional update terms are compiled in."""
     actor, critic = config.make_models()
     adam = optax.scale_by_adam(b1=config.adam_b1, b2=config.adam_b2)
-    collect = make_collect(config, actor, critic)
+    stages = make_collect_stages(config, actor, critic)
+
+    def collect(state: TrainState, axis_name=None):
+        ro = stages.rollout(state, axis_name)  # (t_end unbatched under vmap: the batch's)
+        return stages.finish(state, ro, ro.t_end)
+
     per_agent, packed, apply = make_update(
         config, actor, critic, update_options([config]) if options is None else options)
 
@@ -144,15 +155,60 @@ def agent_fns(config: TrainConfig, options: UpdateOptions | None = None) -> Agen
             episode=jnp.zeros((), jnp.int32), streak=jnp.zeros((), jnp.int32),
             solved_episode=jnp.full((), -1, jnp.int32), hparams=hparams)
 
-    def episode_step(state: TrainState, axis_name=None):
-        col = collect(state, axis_name)
+    def finish_step(state: TrainState, ro, t_end):
+        col = stages.finish(state, ro, t_end)
         return apply(state, col, per_agent(state, col))
+
+    def episode_step(state: TrainState, axis_name=None):
+        ro = stages.rollout(state, axis_name)
+        return finish_step(state, ro, ro.t_end)
 
     def packed_episode_step(states: TrainState):
         cols = jax.vmap(functools.partial(collect, axis_name=_AXIS), axis_name=_AXIS)(states)
         return jax.vmap(apply)(states, cols, packed(states, cols))
 
-    return AgentFns(init_state, collect, episode_step, packed_episode_step)
+    def grouped_episode_step(states: TrainState):
+        ro = grouped_rollout(stages.rollout, states)
+        cols = jax.vmap(stages.finish, in_axes=(0, 0, None))(states, ro, jnp.max(ro.t_end))
+        # the update's blocks end with the longest unsolved episode's (past an agent's own
+        # blocks its steps weigh 0; a solved agent's update is discarded)
+        active = jnp.arange(cols.active.shape[1]) < jnp.max(cols.own_blocks)
+
+        def update(state, col):
+            return apply(state, col, per_agent(state, col._replace(active=active)))
+
+        return jax.vmap(update)(states, cols)
+
+    return AgentFns(init_state, collect, episode_step, packed_episode_step,
+                    grouped_episode_step, stages)
+
+
+#: Agents per group of :func:`grouped_rollout` (at most): the classical actors' weights of
+#: a group (136 kB per agent) stay in a core's L2 cache across the episode's steps.
+ROLLOUT_GROUP = 5
+
+
+def rollout_group(n: int) -> int:
+    """The group size :func:`grouped_rollout` uses for a batch of ``n``: the largest
+    divisor of ``n`` not above :data:`ROLLOUT_GROUP`."""
+    return max(g for g in range(1, min(n, ROLLOUT_GROUP) + 1) if n % g == 0)
+
+
+def grouped_rollout(rollout, states: TrainState):
+    """``vmap(rollout)`` of the batch (agent axis leading), run as a loop over groups of
+    :func:`rollout_group` agents, each group's episode loop to its own longest episode.
+
+    One step of a batched rollout reads every agent's actor weights; the classical MLPs'
+    (6.8 MB for 50 agents) then stream from memory at every step, while a small group's
+    stay in cache for the whole episode. Each agent's valid steps are those of the batched
+    loop (its computations do not depend on the others'); its ``t_end`` is its group's.
+    """
+    n = jax.tree.leaves(states)[0].shape[0]
+    g = rollout_group(n)
+    groups = jax.tree.map(lambda x: x.reshape((n // g, g) + x.shape[1:]), states)
+    out = lax.map(jax.vmap(functools.partial(rollout, axis_name=_AXIS), axis_name=_AXIS),
+                  groups)
+    return jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]), out)
 
 
 def make_agent_fns(config: TrainConfig):
@@ -213,30 +269,26 @@ def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
     fns = agent_fns(static, options)
     packed = packs_update(static)
     vmapped = functools.partial(jax.vmap, axis_name=_AXIS)
-    if packed:
-        episode = fns.packed_episode_step
-    else:
-        episode = vmapped(functools.partial(fns.episode_step, axis_name=_AXIS))
+    episode = fns.packed_episode_step if packed else fns.grouped_episode_step
 
     @functools.lru_cache(maxsize=8)
     def chunk(n_episodes: int):
+        def run(states):
+            states, metrics = lax.scan(lambda s, _: episode(s), states, None,
+                                       length=n_episodes)
+            # scan outputs are (episodes, agents, ...) -> (agents, episodes, ...)
+            return states, jax.tree.map(lambda m: jnp.swapaxes(m, 0, 1), metrics)
+
+        return jax.jit(run)
+
+    def collect(states):
         if packed:
-            def run(states):
-                states, metrics = lax.scan(lambda s, _: episode(s), states, None,
-                                           length=n_episodes)
-                return states, jax.tree.map(lambda m: jnp.swapaxes(m, 0, 1), metrics)
+            return vmapped(functools.partial(fns.collect, axis_name=_AXIS))(states)
+        ro = grouped_rollout(fns.stages.rollout, states)
+        return jax.vmap(fns.stages.finish, in_axes=(0, 0, None))(states, ro,
+                                                                 jnp.max(ro.t_end))
 
-            return jax.jit(run)
-
-        def run_one(state):
-            return lax.scan(lambda s, _: fns.episode_step(s, axis_name=_AXIS), state, None,
-                            length=n_episodes)
-
-        # scan outputs are (episodes, ...) per agent -> (agents, episodes, ...) batched
-        return jax.jit(vmapped(run_one))
-
-    return Trainer(init=jax.jit(jax.vmap(fns.init_state)),
-                   collect=jax.jit(vmapped(functools.partial(fns.collect, axis_name=_AXIS))),
+    return Trainer(init=jax.jit(jax.vmap(fns.init_state)), collect=jax.jit(collect),
                    episode=jax.jit(episode), chunk=chunk, layout=BlockLayout.of(static),
                    packed=packed)
 
