@@ -132,6 +132,10 @@ def bench_model(model: str, config: TrainConfig, seeds: list[int], rates: dict,
     sequential = float(np.nansum(np.nanmax(r.filled_returns()[:, :r.episodes_run], axis=0)))
     circuits = steps * CIRCUITS_PER_STEP[model]
     floor = {"matmul_s": flop / (rates["matmul_gflops"] * 1e9)}
+    # the same FLOP at the rates of the shapes the trainer runs: the update's per-block
+    # matmuls (block rows per agent) and the rollout's one-state-per-agent mat-vecs
+    shape_floor_s = (steps * 3 * (fa + fc) / (rates["block_matmul_gflops"] * 1e9)
+                     + steps * fa / (rates["matvec_gflops"] * 1e9))
     if model != "classical":
         floor["circuits_s"] = circuits / rates["circuits_per_s"]
         floor["sequential_steps_s"] = sequential * rates["loop_iteration_s"]
@@ -148,6 +152,7 @@ def bench_model(model: str, config: TrainConfig, seeds: list[int], rates: dict,
         "update_s": run_s * (1 - share), "host_s": r.wall_time_s - r.chunk_time_s,
         "achieved_gflops": flop / r.wall_time_s / 1e9,
         "floor": floor, "floor_s": floor_s, "wall_over_floor": r.wall_time_s / floor_s,
+        "shape_floor_s": shape_floor_s,
         "run_over_floor": (run_s + r.wall_time_s - r.chunk_time_s) / floor_s,
     }
 
@@ -172,10 +177,14 @@ def main(argv=None) -> dict:
     clock = _CompileClock()
     t0 = time.perf_counter()
     max_steps = TrainConfig(model="classical").max_steps
+    block = TrainConfig(model="classical").block_steps
     rates = {"matmul_gflops": matmul_rate(args.seeds, max_steps, repeats),
+             "block_matmul_gflops": matmul_rate(args.seeds, block, repeats),
+             "matvec_gflops": matmul_rate(args.seeds, 1, repeats),
              "circuits_per_s": circuit_rate(args.seeds * max_steps, repeats),
              "loop_iteration_s": loop_iteration_s(repeats)}
-    print(f"[floor] batched matmul {rates['matmul_gflops']:.1f} GFLOP/s, exact circuits "
+    print(f"[floor] batched matmul {rates['matmul_gflops']:.1f} GFLOP/s ({block}-row blocks "
+          f"{rates['block_matmul_gflops']:.1f}, mat-vec {rates['matvec_gflops']:.1f}), exact circuits "
           f"{rates['circuits_per_s']:.3g}/s, loop iteration "
           f"{rates['loop_iteration_s'] * 1e6:.2f} us")
     rows = {}
@@ -197,7 +206,29 @@ def main(argv=None) -> dict:
                "episodes": args.episodes, "rates": rates, "models": rows,
                "study_wall_s": total}
     write_json(args.out, payload)
+    print(markdown_table(payload))
     return payload
+
+
+def markdown_table(payload: dict) -> str:
+    """The README's floor table from a ``floor.json`` payload (seconds, one row per model,
+    then the study's total)."""
+    rows = ["| model | agent-steps | wall s | compile s | rollout s | update s | host s "
+            "| GFLOP/s | floor s | wall / floor | shape floor s |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for model, r in payload["models"].items():
+        rows.append(f"| {model} | {r['useful_agent_steps']:.3g} | {r['wall_s']:.1f} "
+                    f"| {r['compile_s']:.1f} | {r['rollout_s']:.1f} | {r['update_s']:.1f} "
+                    f"| {r['host_s']:.1f} | {r['achieved_gflops']:.1f} | {r['floor_s']:.1f} "
+                    f"| {r['wall_over_floor']:.1f} | {r.get('shape_floor_s', float('nan')):.1f} |")
+    rates = payload["rates"]
+    rows.append(f"\nStudy total {payload['study_wall_s']:.0f} s; rates: batched matmul "
+                f"{rates['matmul_gflops']:.0f} GFLOP/s, "
+                f"{rates.get('block_matmul_gflops', float('nan')):.0f} GFLOP/s on 50-row blocks, "
+                f"mat-vec {rates.get('matvec_gflops', float('nan')):.1f} GFLOP/s, exact circuits "
+                f"{rates['circuits_per_s']:.3g}/s, loop iteration "
+                f"{rates['loop_iteration_s'] * 1e6:.2f} us.")
+    return "\n".join(rows)
 
 
 if __name__ == "__main__":
