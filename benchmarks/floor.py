@@ -213,8 +213,8 @@ def main(argv=None) -> dict:
 def markdown_table(payload: dict) -> str:
     """The README's floor table from a ``floor.json`` payload (seconds, one row per model,
     then the study's total)."""
-    rows = ["| model | agent-steps | wall s | compile s | rollout s | update s | host s "
-            "| GFLOP/s | floor s | wall / floor | shape floor s |",
+    rows = [("| model | agent-steps | wall s | compile s | rollout s | update s | host s "
+             "| GFLOP/s | floor s | wall / floor | shape floor s |"),
             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for model, r in payload["models"].items():
         rows.append(f"| {model} | {r['useful_agent_steps']:.3g} | {r['wall_s']:.1f} "
