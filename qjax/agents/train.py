@@ -16,7 +16,9 @@ Per episode (paper, Algorithm 1), one stage per module:
    Huber loss (its values are the advantage's baseline), the actor's policy-gradient loss,
    one Adam step each, separate optimizers. The hybrid models (:func:`packs_update`) pack
    each agent's own blocks across the batch; the classical models run every block up to the
-   batch's longest episode per agent. Both give every agent the same sums.
+   longest unsolved episode per agent, on the whole batch, after an episode loop that runs
+   on small groups of agents in turn (:func:`grouped_rollout`). Both give every agent the
+   same sums.
 
 Solved: at the first episode ``e`` (1-based) whose last ``solve_window`` episodes all reached
 the maximum return ``10 f``. From that episode on (its own update included) the agent's
@@ -71,12 +73,14 @@ __all__ = [
     "agent_fns",
     "default_cache_dir",
     "enable_compilation_cache",
+    "grouped_rollout",
     "hparams_of",
     "init_batch",
     "make_agent_fns",
     "make_train",
     "packed_block_grads",
     "packs_update",
+    "rollout_group",
     "seed_key",
     "static_config",
     "train",

@@ -368,6 +368,35 @@ def test_packed_episode_equals_per_agent_episode(model):
     assert all(moved)
 
 
+def test_grouped_episode_equals_batched_episode():
+    """The classical trainer's episode (the loop on groups of agents in turn, each to its
+    own longest episode; returns and update on the whole batch, blocks up to the longest
+    unsolved episode) against ``vmap`` of the per-agent ``episode_step`` from the same
+    states, several episodes into training: bit for bit, states and returns."""
+    from qjax.agents.train import agent_fns, rollout_group
+
+    cfg = TINY.replace(model="classical", episode_seconds=2.0, block_steps=8,
+                       actor_lr=0.01, critic_lr=0.01)
+    fns = agent_fns(cfg)
+    seeds = list(range(10))
+    assert rollout_group(len(seeds)) == 5  # two groups
+    state = init_batch_for(cfg, seeds)
+    grouped = jax.jit(fns.grouped_episode_step)
+    batched = jax.jit(jax.vmap(lambda s: fns.episode_step(s, axis_name="a"), axis_name="a"))
+    for _ in range(4):
+        state, _ = grouped(state)
+    state = state.replace(solved_episode=state.solved_episode.at[2].set(2))
+    a, ma = grouped(state)
+    b, mb = batched(state)
+    lengths = np.asarray(mb.length)
+    assert len(set(lengths.tolist())) >= 3 and lengths.max() > 2 * 8, lengths
+    np.testing.assert_array_equal(ma.ret, mb.ret)
+    np.testing.assert_array_equal(ma.length, mb.length)
+    assert _trees_equal((a.actor_params, a.critic_params, a.actor_opt, a.critic_opt),
+                        (b.actor_params, b.critic_params, b.actor_opt, b.critic_opt))
+    assert not _trees_equal(a.actor_params, state.actor_params)
+
+
 def test_gumbel_argmax_is_categorical():
     """The rollout acts by ``argmax(g_t + logits_t)`` with the Gumbel noise of a 50-step
     block drawn at once, ``g = gumbel(fold_in(k_act, b), (50, 2))``: exactly
