@@ -3,6 +3,7 @@ arithmetic limit.
 
     python -m benchmarks.floor                    # the full study: 3 models x 50 seeds x 1500
     python -m benchmarks.floor --quick            # smoke test (seconds; figures meaningless)
+    python -m benchmarks.floor --table runs/benchmarks/floor.json  # README table of a run
 
 Per model it trains the study's configuration (``experiments.ensemble``'s tuned
 hyperparameters) with :func:`qjax.agents.train` and reports:
@@ -30,8 +31,10 @@ figures to quote. Writes ``runs/benchmarks/floor.json``.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -169,7 +172,13 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=int, default=1500)
     p.add_argument("--models", nargs="+", default=list(MODEL_NAMES), choices=MODEL_NAMES)
     p.add_argument("--chunk", type=int, default=25)
+    p.add_argument("--table", type=Path, default=None,
+                   help="print the README table of a floor.json written earlier, and stop")
     args = p.parse_args(argv)
+    if args.table is not None:
+        payload = json.loads(args.table.read_text())
+        print(markdown_table(payload))
+        return payload
     if args.quick:
         args.seeds, args.episodes, args.chunk = 2, 4, 2
     repeats = args.repeats or (2 if args.quick else 5)
