@@ -34,6 +34,7 @@ from qjax.agents.config import TrainConfig
 from qjax.agents.losses import discounted_returns, normalize_over_valid, policy_entropy
 from qjax.agents.state import BlockLayout, TrainState
 from qjax.env import reset, step
+from qjax.models import pqc_output_shape
 from qjax.quantum.sampling import binomial_uniforms
 
 __all__ = ["ActorInputs", "Collected", "CriticInputs", "EpisodeKeys", "Rollout",
@@ -65,7 +66,8 @@ class Transition(NamedTuple):
     reward: jax.Array      # (T,) r_t (0 on padded steps)
     terminated: jax.Array  # (T,) bool d_t
     valid: jax.Array       # (T,) bool
-    pqc_out: jax.Array     # (T,) the actor's measured PQC estimate (finite shots; else 0)
+    pqc_out: jax.Array     # (T,) + pqc_output_shape(actor): the actor's measured PQC
+    #                        estimate (finite shots; else 0)
 
 
 class Rollout(NamedTuple):
@@ -137,6 +139,7 @@ def make_rollout(config: TrainConfig, actor):
     max_steps = env_params.max_steps
     block, _, t_pad = BlockLayout.of(config)
     keep_pqc = keeps_pqc_estimates(actor)
+    z_shape = pqc_output_shape(actor)
 
     block_noise = _block_noise_fn(block, keep_pqc)
 
@@ -146,7 +149,7 @@ def make_rollout(config: TrainConfig, actor):
             z = actor.apply(actor_params, obs, extra_keys[j], uniforms[:, j],
                             method="measure")
             return z, actor.apply(actor_params, z, method="head")
-        return jnp.zeros((), obs.dtype), actor.apply(actor_params, obs, None)
+        return jnp.zeros(z_shape, obs.dtype), actor.apply(actor_params, obs, None)
 
     def env_step(actor_params, k_act, noise, c: _Carry) -> _Carry:
         j = c.t % block
@@ -177,7 +180,7 @@ def make_rollout(config: TrainConfig, actor):
         zeros = functools.partial(jnp.zeros, dtype=obs0.dtype)
         empty = Transition(obs=zeros((t_pad, 4)), action=jnp.zeros((t_pad,), jnp.int32),
                            reward=zeros((t_pad,)), terminated=jnp.zeros((t_pad,), bool),
-                           valid=jnp.zeros((t_pad,), bool), pqc_out=zeros((t_pad,)))
+                           valid=jnp.zeros((t_pad,), bool), pqc_out=zeros((t_pad,) + z_shape))
 
         def running(c: _Carry):
             return (c.t < max_steps) & any_agent(~c.done, axis_name)

@@ -8,7 +8,8 @@ from typing import Any
 
 from qjax import validate
 from qjax.env import CartPoleParams
-from qjax.models import ANSATZ_NAMES, MODEL_NAMES, PQCConfig, make_models
+from qjax.models import MODEL_NAMES, PQCConfig, make_models
+from qjax.models.ansatz import parse_spec
 from qjax.quantum.sampling import MAX_N
 
 __all__ = ["TrainConfig"]
@@ -101,7 +102,8 @@ class TrainConfig:
             (``optax.clip_by_global_norm``); ``None`` (default) = no clipping.
         entropy_coef: weight β of the entropy bonus, ``L_actor - β mean_k H(π(.|s_k))``;
             0 (default) = none.
-        ansatz: the hybrid models' circuit, a name of ``qjax.models.ANSATZ_NAMES``
+        ansatz: the hybrid models' circuit, a name of ``qjax.models.ANSATZ_NAMES``, or
+            ``"NAME:N"`` for N qubits (:func:`qjax.models.ansatz.parse_spec`)
             (``"paper"``: the paper's circuit; ``"paper"`` only for the classical model).
     """
 
@@ -152,10 +154,9 @@ class TrainConfig:
             raise ValueError("mitigate=True needs a noise profile")
         if self.model == "classical" and self.noise is not None:
             raise ValueError("the classical model has no PQC: noise must be None")
-        if self.ansatz not in ANSATZ_NAMES or (self.model == "classical"
-                                               and self.ansatz != "paper"):
-            raise ValueError(f"ansatz {self.ansatz!r}: valid ansätze for {self.model} are "
-                             f"{', '.join(ANSATZ_NAMES if self.model != 'classical' else ['paper'])}")
+        if self.model == "classical" and self.ansatz != "paper":
+            raise ValueError(f"ansatz {self.ansatz!r}: valid ansätze for classical are paper")
+        parse_spec(self.ansatz)  # a preset name, optionally NAME:N qubits
         # validates frequency and episode length; the step counter is int32
         validate.integer(self.env_params.max_steps,
                          "steps per episode (round(episode_seconds * frequency_hz))", lo=1,

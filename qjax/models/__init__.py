@@ -11,6 +11,7 @@ from qjax.models.networks import (
     HybridCritic,
     TorchDense,
     make_models,
+    pqc_output_shape,
 )
 from qjax.models.pqc import PQCConfig
 
@@ -28,4 +29,5 @@ __all__ = [
     "TorchDense",
     "make_ansatz",
     "make_models",
+    "pqc_output_shape",
 ]

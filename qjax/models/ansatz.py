@@ -8,16 +8,25 @@ feature ``features[i]``):
 * ``"scaled"``: ``lambda_i * s_k`` with a trainable input scaling ``lambda_i`` per circuit
   input, initialised to 1 (Jerbi et al. 2021; Skolik et al. 2022).
 
-Presets (:func:`make_ansatz`, names in :data:`ANSATZ_NAMES`):
+Presets (:func:`make_ansatz`, names in :data:`ANSATZ_NAMES`; ``"NAME:N"`` builds ``hsiao``
+and ``skolik`` on N qubits, :data:`PRESET_QUBITS`):
 
 * ``paper``: the paper's circuit, evaluated by the closed form of the original models;
 * ``reupload``: one qubit, ``L`` layers of ``Rx(in) Ry(in) Rz(in)`` on the three scaled
   features, each followed by trainable ``Ry(w) Rz(w)`` (Pérez-Salinas et al. 2020);
-* ``hsiao``: three unentangled qubits, qubit k: ``H, Rz(arctan s_k), Ry(w), Rz(w), Rx(w)``
-  (Hsiao et al. 2022), ``<Z_k>`` of each into the head;
-* ``skolik``: ``n`` qubits (one per feature, n = 3), ``L`` layers of trainable
-  ``Ry(w) Rz(w)`` on every qubit, a ring of CZ, and ``Rx(lambda s_k)`` encodings, then a final
+* ``hsiao``: ``n`` unentangled qubits (default 3), qubit q: ``H``, its encodings, then
+  trainable ``Ry(w) Rz(w) Rx(w)`` (Hsiao et al. 2022), ``<Z_q>`` of each into the head;
+* ``skolik``: ``n`` qubits (default 3), ``L`` layers of trainable ``Ry(w) Rz(w)`` on every
+  qubit, a ring of CZ (one CZ for n = 2), and ``Rx(lambda s_k)`` encodings, then a final
   trainable ``Ry Rz`` layer (Skolik et al. 2022).
+
+N qubits for 3 features: the circuit's input slots are dealt round-robin, slot ``j`` on
+qubit ``j mod n`` reading feature ``j mod 3``. ``skolik`` has ``n`` slots per layer (so with
+n = 2 or 4 the features rotate over the qubits from layer to layer; n = 4 reads one
+feature twice per layer); ``hsiao`` has ``ceil(3 / n)`` slots per qubit, alternately
+``Rz(arctan s)`` and ``Ry(arctan s)`` (n = 1: ``Rz Ry Rz`` of the three features;
+n = 2: qubit 0 ``Rz(s_0) Ry(s_2)``, qubit 1 ``Rz(s_1) Ry(s_0)``;
+n = 4: qubit 3 reads ``x_dot`` again). With n = 3 both are the published circuits.
 """
 
 from __future__ import annotations
@@ -26,7 +35,8 @@ import dataclasses
 
 from qjax.quantum.circuits import Circuit, from_qiskit
 
-__all__ = ["ANSATZ_NAMES", "FEATURE_MAPS", "Ansatz", "make_ansatz"]
+__all__ = ["ANSATZ_NAMES", "DEFAULT_QUBITS", "FEATURE_MAPS", "PRESET_QUBITS", "Ansatz",
+           "make_ansatz", "parse_spec"]
 
 ANSATZ_NAMES = ("paper", "reupload", "hsiao", "skolik")
 FEATURE_MAPS = ("arctan", "scaled")
@@ -88,20 +98,34 @@ def _reupload(layers: int):
                   name="reupload")
 
 
-def _hsiao():
+def _slot(qc, kind, angle, q):
+    """An encoding gate: ``kind`` 0 -> Rz, 1 -> Ry (alternating on a qubit's slots)."""
+    (qc.rz if kind % 2 == 0 else qc.ry)(angle, q)
+
+
+def _hsiao(n: int = 3):
     from qiskit import QuantumCircuit
     from qiskit.circuit import ParameterVector
 
-    x, w = ParameterVector("x", 3), ParameterVector("w", 9)
-    qc = QuantumCircuit(3, name="hsiao")
-    for k in range(3):
-        qc.h(k)
-        qc.rz(x[k], k)
-        qc.ry(w[3 * k], k)
-        qc.rz(w[3 * k + 1], k)
-        qc.rx(w[3 * k + 2], k)
-    return Ansatz(from_qiskit(qc, x, w), features=(0, 1, 2), feature_map="arctan",
-                  name="hsiao")
+    m = -(-3 // n)  # encoding slots per qubit: every feature on some qubit
+    x, w = ParameterVector("x", n * m), ParameterVector("w", 3 * n)
+    qc = QuantumCircuit(n, name="hsiao" if n == 3 else f"hsiao_n{n}")
+    for q in range(n):
+        qc.h(q)
+        for i in range(m):  # input slot j = q + n i reads feature j mod 3
+            _slot(qc, i, x[q + n * i], q)
+        qc.ry(w[3 * q], q)
+        qc.rz(w[3 * q + 1], q)
+        qc.rx(w[3 * q + 2], q)
+    return Ansatz(from_qiskit(qc, x, w), features=tuple(j % 3 for j in range(n * m)),
+                  feature_map="arctan", name="hsiao" if n == 3 else f"hsiao:{n}")
+
+
+def _entangler(qc, n):
+    """The CZ ring of Skolik et al. (one CZ for two qubits, none for one)."""
+    pairs = [(q, (q + 1) % n) for q in range(n)] if n > 2 else [(0, 1)] * (n == 2)
+    for a, b in pairs:
+        qc.cz(a, b)
 
 
 def _skolik(layers: int, n: int = 3):
@@ -109,40 +133,64 @@ def _skolik(layers: int, n: int = 3):
     from qiskit.circuit import ParameterVector
 
     x, w = ParameterVector("x", n * layers), ParameterVector("w", 2 * n * (layers + 1))
-    qc = QuantumCircuit(n, name=f"skolik_L{layers}")
+    qc = QuantumCircuit(n, name=f"skolik_L{layers}" + ("" if n == 3 else f"_n{n}"))
 
     def variational(layer):
         for q in range(n):
             qc.ry(w[2 * (n * layer + q)], q)
             qc.rz(w[2 * (n * layer + q) + 1], q)
-        for q in range(n):
-            qc.cz(q, (q + 1) % n)
 
     for layer in range(layers):
         variational(layer)
-        for q in range(n):
+        _entangler(qc, n)
+        for q in range(n):  # input slot j = n layer + q reads feature j mod 3
             qc.rx(x[n * layer + q], q)
-    for q in range(n):  # final trainable layer
-        qc.ry(w[2 * (n * layers + q)], q)
-        qc.rz(w[2 * (n * layers + q) + 1], q)
-    return Ansatz(from_qiskit(qc, x, w), features=tuple(q % 3 for q in range(n)) * layers,
-                  feature_map="scaled", observable_weights=True, name="skolik")
+    variational(layers)  # final trainable layer
+    return Ansatz(from_qiskit(qc, x, w), features=tuple(j % 3 for j in range(n * layers)),
+                  feature_map="scaled", observable_weights=True,
+                  name="skolik" if n == 3 else f"skolik:{n}")
+
+
+#: Qubit counts each preset can be built with (``NAME:N``; ``NAME`` alone is the default).
+PRESET_QUBITS = {"paper": (1,), "reupload": (1,), "hsiao": (1, 2, 3, 4, 5),
+                 "skolik": (1, 2, 3, 4, 5)}
+DEFAULT_QUBITS = {"paper": 1, "reupload": 1, "hsiao": 3, "skolik": 3}
+
+
+def parse_spec(spec: str) -> tuple[str, int]:
+    """``"NAME"`` or ``"NAME:N"`` (N qubits) -> ``(name, n_qubits)``.
+
+    Raises:
+        ValueError: unknown name (listing the valid ones) or a qubit count the preset
+            does not take.
+    """
+    name, _, n = str(spec).partition(":")
+    if name not in ANSATZ_NAMES:
+        raise ValueError(f"unknown ansatz {name!r}; valid ansätze: {', '.join(ANSATZ_NAMES)}")
+    if not n:
+        return name, DEFAULT_QUBITS[name]
+    valid = PRESET_QUBITS[name]
+    if not n.isdigit() or int(n) not in valid:
+        raise ValueError(f"ansatz {name!r}: qubits must be one of "
+                         f"{', '.join(map(str, valid))}, got {n!r}")
+    return name, int(n)
 
 
 def make_ansatz(name: str, *, layers: int = 3) -> Ansatz | None:
-    """A preset by name; ``None`` for ``"paper"`` (the models' closed form).
+    """A preset by name, ``"NAME"`` or ``"NAME:N"`` for N qubits (:func:`parse_spec`);
+    ``None`` for ``"paper"`` (the models' closed form).
 
     Args:
-        name: one of :data:`ANSATZ_NAMES`.
+        name: one of :data:`ANSATZ_NAMES`, optionally with ``:N``.
         layers: ``L`` of ``reupload`` and ``skolik``.
     Raises:
-        ValueError: unknown name (listing the valid ones) or ``layers < 1``.
+        ValueError: unknown name (listing the valid ones), a qubit count the preset does
+            not take, or ``layers < 1``.
     """
-    if name not in ANSATZ_NAMES:
-        raise ValueError(f"unknown ansatz {name!r}; valid ansätze: {', '.join(ANSATZ_NAMES)}")
+    name, n = parse_spec(name)
     if isinstance(layers, bool) or not isinstance(layers, int) or layers < 1:
         raise ValueError(f"layers must be a positive integer, got {layers!r}")
     if name == "paper":
         return None
-    return {"reupload": lambda: _reupload(layers), "hsiao": _hsiao,
-            "skolik": lambda: _skolik(layers)}[name]()
+    return {"reupload": lambda: _reupload(layers), "hsiao": lambda: _hsiao(n),
+            "skolik": lambda: _skolik(layers, n)}[name]()

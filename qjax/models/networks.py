@@ -33,6 +33,7 @@ __all__ = [
     "RepeatedDense",
     "TorchDense",
     "make_models",
+    "pqc_output_shape",
 ]
 
 #: The three model names of the ensemble study.
@@ -328,6 +329,15 @@ class ClassicalCritic(_ClassicalBase):
         return self._mlp(obs)[..., 0]
 
 
+def pqc_output_shape(module) -> tuple[int, ...]:
+    """The shape of one observation's PQC output ``z`` (what ``measure`` returns and
+    ``head`` takes): ``()`` for one-qubit circuits, ``(n_qubits,)`` else; ``()`` for the
+    classical models (which have none)."""
+    ansatz = getattr(module, "ansatz", None)
+    n = 1 if ansatz is None else ansatz.circuit.n_qubits
+    return () if n == 1 else (n,)
+
+
 def make_models(model_name: str, pqc: PQCConfig | None = None,
                 ansatz: str | Ansatz | None = "paper"):
     """The ``(actor, critic)`` pair of one of :data:`MODEL_NAMES`.
@@ -369,8 +379,4 @@ def make_models(model_name: str, pqc: PQCConfig | None = None,
     if pqc.noise is not None:
         raise ValueError(f"ansatz {ansatz.name!r}: the single-qubit noise profile models the "
                          "paper's circuit only; use DeviceNoise with a Circuit directly")
-    if pqc.shots is not None and ansatz.n_outputs != 1:
-        raise ValueError(f"ansatz {ansatz.name!r} reads {ansatz.n_outputs} outputs: the "
-                         "trainer's finite-shot path keeps one PQC output per step (use "
-                         "hybrid_exact, or a one-qubit ansatz such as reupload)")
     return CircuitActor(ansatz=ansatz, pqc=pqc), CircuitCritic(ansatz=ansatz, pqc=pqc)

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from qjax.quantum import _simulate as sim
+from qjax.quantum.circuits import Angle, Op
 from qjax.quantum.sampling import binomial
 
 SHIFT = math.pi / 2
@@ -137,8 +138,34 @@ def _shifted_bwd(circuit, noise, pairs, shots, res, g):
 shifted.defvjp(_shifted_fwd, _shifted_bwd)
 
 
-def to_qiskit(circuit, x, w, measure):
-    """A bound Qiskit circuit of the primitive ops for one input."""
+def _bound_angle(a, x, w):
+    v = {"const": 0.0, "input": x, "weight": w}[a.source]
+    return a.offset + a.coeff * (v if a.source == "const" else v[a.index])
+
+
+def _one_qubit_matrix(op, value):
+    q = sim.FIXED_Q[op.gate] if op.kind == "fixed" else None
+    if q is None:
+        s, c = math.sin(value / 2), math.cos(value / 2)
+        q = [c, 0.0, 0.0, 0.0]
+        q[op.axis] = s
+    w, x, y, z = q
+    return np.array([[w - 1j * z, -1j * x - y], [-1j * x + y, w + 1j * z]])
+
+
+def _native_1q(qc, op, value):
+    """One single-qubit op as ``r`` gates: Rx/Ry directly, else Qiskit's RR decomposition."""
+    if op.kind == "rot" and op.axis in (1, 2):
+        qc.r(float(value), 0.0 if op.axis == 1 else math.pi / 2, op.qubits[0])
+        return
+    from qiskit.synthesis import OneQubitEulerDecomposer
+
+    sub = OneQubitEulerDecomposer("RR")(_one_qubit_matrix(op, value))
+    qc.compose(sub, qubits=list(op.qubits), inplace=True)
+
+
+def to_qiskit(circuit, x, w, measure, native=False):
+    """A bound Qiskit circuit of the primitive ops for one input (IQM natives if asked)."""
     from qiskit import QuantumCircuit
 
     x = np.asarray(x if x is not None else np.zeros(0), float).reshape(-1)
@@ -148,11 +175,18 @@ def to_qiskit(circuit, x, w, measure):
                          f"({circuit.n_weights},), got {x.shape} and {w.shape}")
     qc = QuantumCircuit(circuit.n_qubits, name=circuit.name)
     for op in circuit.ops:
-        a = op.angle
-        if a is not None:
-            v = {"const": 0.0, "input": x, "weight": w}[a.source]
-            value = a.offset + a.coeff * (v if a.source == "const" else v[a.index])
-        if op.kind == "fixed":
+        value = None if op.angle is None else _bound_angle(op.angle, x, w)
+        if native and op.kind in ("fixed", "rot"):
+            _native_1q(qc, op, value)
+        elif native and op.kind == "rzz":
+            raise ValueError("to_qiskit(native=True): rzz has no native form here")
+        elif native and op.kind == "cx":
+            c, t = op.qubits
+            hop = Op("fixed", (t,), "h")
+            _native_1q(qc, hop, None)
+            qc.cz(c, t)
+            _native_1q(qc, hop, None)
+        elif op.kind == "fixed":
             getattr(qc, op.gate)(*op.qubits)
         elif op.kind == "rot":
             getattr(qc, "r" + "xyz"[op.axis - 1])(float(value), *op.qubits)
@@ -165,6 +199,67 @@ def to_qiskit(circuit, x, w, measure):
     return qc
 
 
+# ------------------------------------------------------------------ native lowering
+_CONST = {"pi": Angle("const", 0, 0.0, math.pi), "-pi/2": Angle("const", 0, 0.0, -math.pi / 2),
+          "pi/2": Angle("const", 0, 0.0, math.pi / 2)}
+#: fixed gates as (axis, angle) rotations in time order; axis 3 = virtual Z
+_FIXED_NATIVE = {"h": ((2, -math.pi / 2), (3, math.pi)), "x": ((1, math.pi),),
+                 "y": ((2, math.pi),), "z": ((3, math.pi),), "s": ((3, math.pi / 2),),
+                 "sdg": ((3, -math.pi / 2),), "t": ((3, math.pi / 4),),
+                 "tdg": ((3, -math.pi / 4),), "sx": ((1, math.pi / 2),),
+                 "sxdg": ((1, -math.pi / 2),)}
+
+
+def _prx_or_z(q, axis, angle):
+    if axis == 3:
+        return Op("rot", (q,), "rz", 3, angle)
+    return Op("rot", (q,), "r", axis, angle, native_end="prx")
+
+
+def _native_h(q):
+    return [_prx_or_z(q, a, Angle("const", 0, 0.0, v)) for a, v in _FIXED_NATIVE["h"]]
+
+
+def _native_cz(a, b, couplers):
+    if couplers is None or tuple(sorted((a, b))) in couplers:
+        return [Op("cz", (a, b), "cz", native_end="cz")]
+    nbrs = {q for pair in couplers for q in pair}
+    common = [c for c in sorted(nbrs) if tuple(sorted((a, c))) in couplers
+              and tuple(sorted((b, c))) in couplers]
+    if not common:
+        raise ValueError(f"cz on circuit qubits {(a, b)}: not coupled and no qubit is "
+                         f"coupled to both (couplers {sorted(couplers)})")
+    c = common[0]
+
+    def cnot(ctl, tgt):
+        return _native_h(tgt) + [Op("cz", (ctl, tgt), "cz", native_end="cz")] + _native_h(tgt)
+
+    swap = cnot(a, c) + cnot(c, a) + cnot(a, c)
+    return swap + [Op("cz", (c, b), "cz", native_end="cz")] + swap
+
+
+def to_native(circuit, couplers):
+    """:meth:`Circuit.to_native`."""
+    import dataclasses
+
+    couplers = None if couplers is None else {tuple(sorted(p)) for p in couplers}
+    ops = []
+    for op in circuit.ops:
+        q = op.qubits[0]
+        if op.kind == "fixed":
+            ops += [_prx_or_z(q, a, Angle("const", 0, 0.0, v)) for a, v in _FIXED_NATIVE[op.gate]]
+        elif op.kind == "rot" and op.gate == "r":
+            ops.append(op)  # already a PRX primitive (three rotations, the last one noisy)
+        elif op.kind == "rot":
+            ops.append(_prx_or_z(q, op.axis, op.angle))
+        elif op.kind == "cz":
+            ops += _native_cz(*op.qubits, couplers)
+        elif op.kind == "cx":
+            t = op.qubits[1]
+            ops += _native_h(t) + _native_cz(*op.qubits, couplers) + _native_h(t)
+        else:
+            raise ValueError(f"to_native: {op.gate} has no native form here")
+    return dataclasses.replace(circuit, ops=tuple(ops))
 @partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3))
 def observed(circuit, noise, pairs, shots, z, A, key):
     """``z`` (an estimate already measured) unchanged; its VJP in ``A`` is

@@ -264,12 +264,32 @@ class Circuit:
         return co.to_batch(co.observed(self, noise, pairs, shots, flat, A, key), batch)
 
     # ------------------------------------------------------------------ export
-    def to_qiskit(self, x, w, *, measure: bool = True):
-        """A bound ``qiskit.QuantumCircuit`` for one input ``x (n_inputs,)`` and ``w``
-        (the primitive ops as ``rx/ry/rz/rzz/cz/cx`` and the fixed gates)."""
+    def to_qiskit(self, x, w, *, measure: bool = True, native: bool = False):
+        """A bound ``qiskit.QuantumCircuit`` for one input ``x (n_inputs,)`` and ``w``: the
+        primitive ops as ``rx/ry/rz/rzz/cz/cx`` and the fixed gates, or with ``native=True``
+        IQM's natives: every single-qubit gate as ``r`` (PRX) gates (``rx(a) = r(a, 0)``,
+        ``ry(a) = r(a, pi/2)``, anything else two ``r`` by Qiskit's ``RR`` Euler
+        decomposition), ``cx`` as ``H cz H`` in ``r``; ``rzz`` is refused."""
         from qjax.quantum import _circuit_ops as co
 
-        return co.to_qiskit(self, x, w, measure)
+        return co.to_qiskit(self, x, w, measure, native)
+
+    def to_native(self, couplers: Sequence[tuple[int, int]] | None = None) -> Circuit:
+        """The same unitary in IQM's gate set, for :class:`DeviceNoise`: ``rx(a) = r(a, 0)``,
+        ``ry(a) = r(a, pi/2)`` (one PRX each), ``rz`` kept as a virtual (noiseless) Z,
+        ``h = rz(pi) r(-pi/2, pi/2)``, ``x, y, sx, sxdg`` one PRX, ``z, s, sdg, t, tdg`` a
+        virtual Z, ``cx = H_t cz H_t``. With ``couplers`` (pairs of circuit qubits the
+        device couples, e.g. :meth:`DeviceNoise.coupled_pairs`), a ``cz`` on an uncoupled
+        pair is routed through a qubit coupled to both, ``SWAP(a, c) cz(c, b) SWAP(a, c)``
+        with ``SWAP`` as three ``H cz H``. ``u`` becomes ``rz ry rz``; ``rzz`` is refused.
+
+        Raises:
+            ValueError: a gate with no native form here, or an uncoupled pair with no
+                common neighbour.
+        """
+        from qjax.quantum import _circuit_ops as co
+
+        return co.to_native(self, couplers)
 
     @property
     def n_variable_angles(self) -> int:

@@ -6,7 +6,9 @@ As ``IQMFakeBackend._create_noise_model`` builds it (iqm-client 36.0.0): after e
 ``depolarizing_error(lambda_q, 1)``; after every ``cz`` on a coupler (a, b), thermal
 relaxation of a and of b for ``t_cz`` then ``depolarizing_error(lambda_ab, 2)``
 (``rho -> (1 - lambda) rho + lambda I/4 (x) Tr_ab rho``); before measurement the per-qubit
-readout confusion ``[[1 - e0, e0], [e1, 1 - e1]]``. Idle qubits get no noise. The
+readout confusion ``[[1 - e0, e0], [e1, 1 - e1]]``. Idle qubits get no noise. ``rz`` is a
+virtual Z (IQM applies it as a phase of the following PRX pulses: no error; every channel
+here commutes with Z rotations, so this equals absorbing it into the next ``r``). The
 single-qubit channels are those of :mod:`qjax.quantum.noise`. Times in ns.
 
 Noise is defined on the natives only: a circuit with other gates is refused (transpile it
@@ -87,6 +89,10 @@ class DeviceNoise:
                    cz_ns=FAKE_ADONIS_CZ_NS, cz_depolarizing=cz,
                    coupling_map=f"IQMFakeAdonis couples {cmap}")
 
+    def coupled_pairs(self) -> tuple[tuple[int, int], ...]:
+        """The pairs of circuit qubits whose physical qubits the device couples."""
+        return tuple(pair for pair, _ in self.cz_depolarizing)
+
     def check(self, circuit) -> None:
         """Refuse a circuit this noise cannot model: size, non-native gates, uncoupled CZ."""
         n = circuit.n_qubits
@@ -97,10 +103,11 @@ class DeviceNoise:
                              f"{MAX_NOISY_QUBITS} qubits, got {n}")
         coupled = {pair for pair, _ in self.cz_depolarizing}
         for op in circuit.ops:
-            if op.gate not in ("r", "cz"):
+            if op.gate not in ("r", "cz", "rz"):
                 raise ValueError(
-                    f"device noise is defined on IQM's natives r and cz; the circuit has "
-                    f"{op.gate!r}: transpile it first (qiskit.transpile(qc, IQMFakeAdonis(), "
+                    f"device noise is defined on IQM's natives r and cz (and virtual rz); "
+                    f"the circuit has {op.gate!r}: lower it with Circuit.to_native, or "
+                    "transpile it (qiskit.transpile(qc, IQMFakeAdonis(), "
                     "initial_layout=..., optimization_level=0))")
             if op.kind == "cz" and tuple(sorted(op.qubits)) not in coupled:
                 a, b = (self.qubits[q] for q in op.qubits)
