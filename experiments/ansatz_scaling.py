@@ -1,13 +1,28 @@
-"""How learning speed scales with the circuit: the ansatz presets trained side by side.
+"""How learning speed and noisy deployment scale with the circuit: the ansatz presets at 1-4
+qubits trained side by side, then run on fake-Adonis noise.
 
-    python -m experiments.ansatz_scaling [--seeds 50] [--episodes 1500] [--ansatze paper,reupload,hsiao,skolik]
-                                         [--models hybrid_exact,hybrid_ps] [--out runs/ansatz_scaling]
+    python -m experiments.ansatz_scaling [--seeds 50] [--episodes 1500]
+        [--ansatze paper,reupload,hsiao:2,hsiao:3,hsiao:4,skolik:2,skolik:3,skolik:4]
+        [--models hybrid_exact,hybrid_ps] [--shots 1024] [--ps-episodes N] [--ps-max-qubits 4]
+        [--transfer-frequencies 50,100] [--transfer-shots 128,256,512,1024]
+        [--transfer-episodes 10] [--out runs/ansatz_scaling]
 
-For each preset of ``qjax.models.ANSATZ_NAMES`` and model (exact expectation, and finite
-shots with parameter-shift gradients where the preset reads one output), trains the
-ensemble with the hybrid model's tuned hyperparameters of ``experiments.ensemble`` and
-writes ``summary.json``, ``summary.md`` (qubits, trainable circuit parameters, solved
-fraction, episodes-to-solve mean and standard error) and ``episodes_to_solve.png``.
+For each preset (``NAME:N``: the preset on N qubits, :func:`qjax.models.ansatz.parse_spec`)
+and model (``hybrid_exact``: exact expectation, autodiff; ``hybrid_ps``: ``--shots``
+measurements per circuit with parameter-shift gradients) it trains the ensemble at 50 Hz
+with the hybrid model's tuned hyperparameters of ``experiments.ensemble`` (one trainer run
+directory per ensemble under ``<out>/runs``: an interrupted run resumes, a finished one is
+read back), then deploys every trained actor, with no parameter updates, at each
+``--transfer-frequencies`` x ``--transfer-shots`` on ``IQMFakeAdonis`` noise: the paper's
+circuit on QB3 (:meth:`qjax.quantum.NoiseProfile.fake_adonis`), an ansatz's circuit lowered
+to ``r``/``cz`` with circuit qubit 0 on QB3 (the hub of the star) and qubits 1, 2, 3, 4 on
+QB1, QB2, QB4, QB5 (:meth:`qjax.quantum.DeviceNoise.fake_adonis`; a ``cz`` between two leaves
+is routed through QB3 by SWAPs, :meth:`qjax.quantum.Circuit.to_native`),
+``--transfer-episodes`` sampled-policy episodes per agent and cell, unmitigated readout.
+
+Writes ``summary.json`` (every number), ``summary.md`` (the training table and the
+deployment table) and ``ansatz_scaling.png``; ``python -m experiments.docs
+--ansatz-scaling <out>`` copies them into the docs and the README.
 """
 
 from __future__ import annotations
@@ -15,72 +30,215 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
 
 from experiments import _cli
 from experiments.ensemble import TUNED, TUNED_FOR
-from qjax.agents import TrainConfig, train
-from qjax.env import paper_frequency
-from qjax.models import ANSATZ_NAMES, make_ansatz
+
+MODELS = ("hybrid_exact", "hybrid_ps")
+#: The default presets: 1 to 4 qubits.
+DEFAULT_ANSATZE = ("paper", "reupload", "hsiao:2", "hsiao:3", "hsiao:4", "skolik:2",
+                   "skolik:3", "skolik:4")
+#: Physical IQMFakeAdonis qubit (index, as Qiskit's ``initial_layout``) of circuit qubit i:
+#: QB3 (the hub), then QB1, QB2, QB4, QB5.
+ADONIS_LAYOUT = (2, 0, 1, 3, 4)
 
 
-def _names(kind, valid):
+def _names(kind, check):
     def parse(text):
         names = [n for n in text.split(",") if n]
-        bad = [n for n in names if n not in valid]
-        if bad or not names:
-            raise argparse.ArgumentTypeError(f"unknown {kind} {bad}; valid: {', '.join(valid)}")
+        if not names:
+            raise argparse.ArgumentTypeError(f"no {kind} given")
+        for n in names:
+            try:
+                check(n)
+            except ValueError as e:
+                raise argparse.ArgumentTypeError(str(e)) from None
+        if len(set(names)) != len(names):
+            raise argparse.ArgumentTypeError(f"duplicated {kind}: {text}")
         return names
     return parse
 
 
+def _model(name):
+    if name not in MODELS:
+        raise ValueError(f"unknown model {name!r}; valid: {', '.join(MODELS)}")
+
+
+def _number_list(kind, parse_one):
+    def parse(text):
+        return [parse_one(t) for t in text.split(",") if t]
+    parse.__name__ = kind
+    return parse
+
+
 def parse_args(argv=None):
+    from qjax.models.ansatz import parse_spec
+    from qjax.transfer import PAPER_SHOTS
+
     p = argparse.ArgumentParser(prog="python -m experiments.ansatz_scaling",
                                 description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=_cli.seeds, default=list(range(50)))
     p.add_argument("--episodes", type=_cli.positive_int("--episodes"), default=1500)
-    p.add_argument("--ansatze", type=_names("ansatz", ANSATZ_NAMES), default=list(ANSATZ_NAMES))
-    p.add_argument("--models", type=_names("model", ("hybrid_exact", "hybrid_ps")),
-                   default=["hybrid_exact", "hybrid_ps"])
+    p.add_argument("--ansatze", type=_names("ansatz", parse_spec),
+                   default=list(DEFAULT_ANSATZE))
+    p.add_argument("--models", type=_names("model", _model), default=list(MODELS))
     p.add_argument("--shots", type=_cli.positive_int("--shots"), default=1024)
+    p.add_argument("--ps-episodes", type=_cli.positive_int("--ps-episodes"), default=None,
+                   help="episode cap of hybrid_ps (default: --episodes)")
+    p.add_argument("--ps-max-qubits", type=_cli.positive_int("--ps-max-qubits"), default=4,
+                   help="train hybrid_ps only for presets of at most this many qubits")
+    p.add_argument("--transfer-frequencies", type=_number_list(
+        "frequencies", _cli.positive_float("--transfer-frequencies")), default=[50.0, 100.0])
+    p.add_argument("--transfer-shots", type=_number_list(
+        "shots", _cli.positive_int("--transfer-shots")), default=list(PAPER_SHOTS))
+    p.add_argument("--transfer-episodes", type=_cli.positive_int("--transfer-episodes"),
+                   default=10)
     p.add_argument("--out", type=Path, default=Path("runs/ansatz_scaling"))
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(argv)
 
 
-def _info(name):
-    a = make_ansatz(name)
+def info(spec: str) -> dict:
+    """Qubits, circuit outputs and trainable circuit-side parameters of a preset."""
+    from qjax.models import make_ansatz
+
+    a = make_ansatz(spec)
     if a is None:  # the paper's circuit: 3 encodings, one trainable angle
         return {"qubits": 1, "outputs": 1, "circuit_parameters": 1}
     return {"qubits": a.circuit.n_qubits, "outputs": a.n_outputs,
             "circuit_parameters": a.n_parameters}
 
 
+def device_noise(spec: str):
+    """``(noise, noise_info)`` of the deployment: the paper's single-qubit profile on QB3,
+    or the device noise of the ansatz's qubits on :data:`ADONIS_LAYOUT`."""
+    from qjax.quantum import DeviceNoise
+    from qjax.quantum.noise import NoiseProfile
+
+    n = info(spec)["qubits"]
+    if spec == "paper":
+        return NoiseProfile.fake_adonis("QB3"), {"preset": "fake_adonis", "qubits": ["QB3"]}
+    noise = DeviceNoise.fake_adonis(ADONIS_LAYOUT[:n])
+    return noise, {"preset": "fake_adonis", "qubits": list(noise.qubits)}
+
+
+def train_config(spec: str, model: str, args):
+    from qjax.agents import TrainConfig
+    from qjax.env import paper_frequency
+
+    episodes = args.ps_episodes if model == "hybrid_ps" and args.ps_episodes else args.episodes
+    return TrainConfig(model=model, ansatz=spec, episodes=episodes, shots=args.shots,
+                       frequency_hz=paper_frequency(50.0), **TUNED[TUNED_FOR[model]])
+
+
+def _solve_stats(se: np.ndarray) -> dict:
+    solved = se[se > 0]
+    return {"seeds": int(se.size), "solved": int(solved.size),
+            "episodes_to_solve_mean": float(solved.mean()) if solved.size else None,
+            "episodes_to_solve_sem": (float(solved.std(ddof=1) / math.sqrt(solved.size))
+                                      if solved.size > 1 else None)}
+
+
+def run_one(spec: str, model: str, args) -> dict:
+    """Train (or read back) one ensemble and deploy it on fake-Adonis noise."""
+    import jax
+
+    from qjax.agents import train
+    from qjax.transfer import AgentBatch, run_transfer
+
+    cfg = train_config(spec, model, args)
+    run_dir = args.out / "runs" / f"{spec.replace(':', '_q')}_{model}"
+    res = train(cfg, args.seeds, out_dir=run_dir, resume=(run_dir / "run.json").exists(),
+                progress=not args.no_progress, desc=f"{spec} {model}")
+    se = np.asarray(res.solved_episode)
+    row = {"ansatz": spec, "model": model, **info(spec), "episodes": cfg.episodes,
+           **_solve_stats(se),
+           "solved_episode": se.tolist(), "train_wall_s": round(res.wall_time_s, 1)}
+    actor, _ = cfg.make_models()
+    agents = AgentBatch(actor=actor, actor_params=res.actor_params,
+                        train_frequency_hz=np.full(se.size, cfg.frequency_hz),
+                        seeds=np.asarray(res.seeds), solved_episode=se)
+    noise, noise_info = device_noise(spec)
+    t0 = time.perf_counter()
+    tr = run_transfer(jax.random.key(0), agents,
+                      inference_frequencies_hz=args.transfer_frequencies,
+                      shots=args.transfer_shots, episodes=args.transfer_episodes,
+                      noise=noise, noise_info=noise_info, progress=not args.no_progress)
+    d = tr.durations_s[:, :, 0]  # (agents, f_inf, shots, episodes), unmitigated
+    row["transfer"] = {
+        "frequencies_hz": list(tr.inference_frequencies_hz), "shots": list(tr.shots),
+        "episodes_per_agent": int(args.transfer_episodes), "noise": tr.noise,
+        "mean_s": d.mean(axis=(0, 3)).round(3).tolist(),
+        "sem_s": (d.mean(axis=3).std(axis=0, ddof=1) / math.sqrt(d.shape[0])).round(3).tolist()
+        if d.shape[0] > 1 else None,
+        "full_seconds": tr.full_seconds.round(3).tolist(),
+        "wall_s": round(time.perf_counter() - t0, 1)}
+    return row
+
+
+def plan(args) -> list[tuple[str, str]]:
+    """The ``(ansatz, model)`` ensembles in run order: by qubit count, each preset's exact
+    ensemble before its parameter-shift one (``hybrid_ps`` only for presets of at most
+    ``--ps-max-qubits`` qubits)."""
+    out = []
+    for spec in sorted(args.ansatze, key=lambda a: info(a)["qubits"]):
+        for model in args.models:
+            if model == "hybrid_ps" and info(spec)["qubits"] > args.ps_max_qubits:
+                continue
+            out.append((spec, model))
+    return out
+
+
 def run(args) -> list[dict]:
     rows = []
-    for name in args.ansatze:
-        info = _info(name)
-        for model in args.models:
-            if model == "hybrid_ps" and info["outputs"] != 1:
-                continue  # the trainer's shot path keeps one output per step
-            cfg = TrainConfig(model=model, ansatz=name, episodes=args.episodes,
-                              shots=args.shots, frequency_hz=paper_frequency(50.0),
-                              **TUNED[TUNED_FOR[model]])
-            res = train(cfg, args.seeds,
-                              progress=not args.no_progress, desc=f"{name} {model}")
-            se = np.asarray(res.solved_episode)
-            solved = se[se > 0]
-            rows.append({"ansatz": name, "model": model, **info, "seeds": len(se),
-                         "solved": int(solved.size),
-                         "episodes_to_solve_mean": float(solved.mean()) if solved.size else None,
-                         "episodes_to_solve_sem": (float(solved.std(ddof=1) / math.sqrt(
-                             solved.size)) if solved.size > 1 else None),
-                         "solved_episode": se.tolist(), "wall_s": res.wall_time_s})
-            print(f"[{name} {model}] solved {solved.size}/{len(se)}, "
-                  f"mean {rows[-1]['episodes_to_solve_mean']}", flush=True)
+    for spec, model in plan(args):
+        rows.append(run_one(spec, model, args))
+        r = rows[-1]
+        print(f"[{spec} {model}] solved {r['solved']}/{r['seeds']}, episodes to solve "
+              f"{r['episodes_to_solve_mean']}, deployed mean (s) {r['transfer']['mean_s']}"
+              f" (train {r['train_wall_s']} s, deploy {r['transfer']['wall_s']} s)",
+              flush=True)
+        write(rows, args.out, args.episodes)  # partial results survive a stop
     return rows
+
+
+def _fmt(m, s, digits=0):
+    if m is None:
+        return "-"
+    return f"{m:.{digits}f}" + ("" if s is None else f" ± {s:.{digits}f}")
+
+
+def tables(rows: list[dict], episodes: int) -> str:
+    """The two markdown tables of ``summary.md`` (training, deployment)."""
+    lines = ["Training at 50 Hz; episodes to solve: mean ± standard error over the solved "
+             "seeds (cap: the episode cap of the ensemble).", "",
+             "| ansatz | qubits | circuit params | model | cap | solved | episodes to solve | "
+             "train wall (s) |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['ansatz']} | {r['qubits']} | {r['circuit_parameters']} | "
+                     f"{r['model']} | {r['episodes']} | {r['solved']}/{r['seeds']} | "
+                     f"{_fmt(r['episodes_to_solve_mean'], r['episodes_to_solve_sem'])} | "
+                     f"{r['train_wall_s']:.0f} |")
+    if rows and "transfer" in rows[0]:
+        t0 = rows[0]["transfer"]
+        cols = [(i, j) for i in range(len(t0["frequencies_hz"]))
+                for j in range(len(t0["shots"]))]
+        head = " | ".join(f"{t0['frequencies_hz'][i]:g} Hz, {t0['shots'][j]}" for i, j in cols)
+        lines += ["", f"Deployed on IQMFakeAdonis noise (unmitigated): balancing duration (s), "
+                  f"mean ± standard error over agents of {t0['episodes_per_agent']} episodes "
+                  f"each; a full episode is {', '.join(f'{s:g}' for s in t0['full_seconds'])} "
+                  "s. Columns: inference frequency, shots per circuit.", "",
+                  f"| ansatz | model | {head} |", "|---|---|" + "---|" * len(cols)]
+        for r in rows:
+            t = r["transfer"]
+            cells = [_fmt(t["mean_s"][i][j], None if t["sem_s"] is None else t["sem_s"][i][j],
+                          2) for i, j in cols]
+            lines.append(f"| {r['ansatz']} | {r['model']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def write(rows, out: Path, episodes: int) -> None:
@@ -90,37 +248,41 @@ def write(rows, out: Path, episodes: int) -> None:
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps({"episodes": episodes, "rows": rows},
+    (out / "summary.json").write_text(json.dumps({"rows": rows},
                                                  indent=1))
-    lines = ["| ansatz | model | qubits | circuit params | solved | episodes to solve |",
-             "|---|---|---|---|---|---|"]
-    for r in rows:
-        m, s = r["episodes_to_solve_mean"], r["episodes_to_solve_sem"]
-        ets = "-" if m is None else (f"{m:.0f}" + ("" if s is None else f" ± {s:.0f}"))
-        lines.append(f"| {r['ansatz']} | {r['model']} | {r['qubits']} | "
-                     f"{r['circuit_parameters']} | {r['solved']}/{r['seeds']} | {ets} |")
-    (out / "summary.md").write_text(f"Episode cap {episodes}; mean ± standard error over "
-                                    "the solved seeds.\n\n" + "\n".join(lines) + "\n")
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    (out / "summary.md").write_text(tables(rows, episodes))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
     for i, r in enumerate(rows):
         se = np.asarray(r["solved_episode"], float)
-        y = np.where(se > 0, se, episodes)
-        ax.scatter(np.full(y.shape, i) + (np.linspace(-0.15, 0.15, y.size) if y.size > 1 else 0.0), y, s=8,
-                   c=np.where(se > 0, "C0", "C3"))
+        y = np.where(se > 0, se, r["episodes"])
+        jitter = np.linspace(-0.2, 0.2, y.size) if y.size > 1 else 0.0
+        ax.scatter(np.full(y.shape, i) + jitter, y, s=6, c=np.where(se > 0, "C0", "C3"))
     ax.set_xticks(range(len(rows)), [f"{r['ansatz']}\n{r['model'].split('_')[1]}"
-                                     for r in rows], fontsize=8)
+                                     for r in rows], fontsize=7, rotation=90)
     ax.set_xlim(-0.5, len(rows) - 0.5)
     ax.set_ylabel("episodes to solve (red: unsolved at cap)")
+    ax.set_title("training at 50 Hz", fontsize=9)
+    for k, r in enumerate(rows):
+        t = r["transfer"]
+        for i, f in enumerate(t["frequencies_hz"]):
+            bx.plot(t["shots"], t["mean_s"][i], marker="o" if i == 0 else "s",
+                    ls="-" if i == 0 else "--", color=f"C{k % 10}", ms=3,
+                    label=f"{r['ansatz']} {r['model'].split('_')[1]}" if i == 0 else None)
+    bx.set_xscale("log", base=2)
+    bx.set_xlabel("shots per circuit (solid: 50 Hz, dashed: 100 Hz)")
+    bx.set_ylabel("mean balancing duration (s)")
+    bx.set_title("deployed on IQMFakeAdonis noise", fontsize=9)
+    bx.legend(fontsize=6, ncol=2)
     fig.tight_layout()
-    fig.savefig(out / "episodes_to_solve.png", dpi=120)
-    print(f"wrote {out / 'summary.md'} and {out / 'episodes_to_solve.png'}")
+    fig.savefig(out / "ansatz_scaling.png", dpi=120)
+    plt.close(fig)
 
 
 def main(argv=None):
     args = parse_args(argv)
     rows = run(args)
-    write(rows, args.out, args.episodes)
-    print((args.out / "summary.md").read_text())
+    print(f"wrote {args.out / 'summary.md'} and {args.out / 'ansatz_scaling.png'}")
+    print(tables(rows, args.episodes))
 
 
 if __name__ == "__main__":

@@ -18,9 +18,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from qjax.env import CartPoleParams, encode_beta, reset, step
-from qjax.models import HybridActor
-from qjax.quantum import estimate_from_prob_one, pqc_expval, prob_one
+from qjax.env import CartPoleParams, reset, step
 
 __all__ = ["actor_logits", "evaluate", "make_policy"]
 
@@ -29,31 +27,29 @@ def actor_logits(key: jax.Array, actor, actor_params, obs: jax.Array, *, shots=N
                  noise=None, mitigate=False, override_pqc: bool = False):
     """Logits ``(..., 2)`` of ``actor`` at ``obs (..., 4)``.
 
-    For a hybrid actor with ``override_pqc=True`` the PQC runs with the given ``shots``
-    (None = exact; an int or a traced array) and ``noise`` instead of the module's own
-    :class:`~qjax.models.PQCConfig`, then the classical head is applied. With shots the
-    estimate is ``1 - 2 k/N`` of ``k ~ Binomial(N, P(read 1))`` (no gradient path: this is
-    inference), mitigated where ``mitigate`` (a bool or a traced bool scalar) holds.
+    For a hybrid actor (the paper's or any ansatz's) with ``override_pqc=True`` the circuit
+    runs with the given ``shots`` (None = exact; an int or a traced array) and ``noise``
+    instead of the module's own :class:`~qjax.models.PQCConfig`
+    (``method="inference_expval"`` of the actor: for the paper's circuit ``1 - 2 k/N`` of
+    ``k ~ Binomial(N, P(read 1))`` under a :class:`~qjax.quantum.NoiseProfile`; for an
+    ansatz ``<Z_i>`` from the counts of one multinomial draw under a
+    :class:`~qjax.quantum.DeviceNoise`), then the classical head is applied; no gradient
+    path (this is inference); mitigated where ``mitigate`` (a bool or a traced bool).
 
     Args:
         key: PRNG key of the PQC's shots (and of the actor's own sampling).
         actor: the actor module.
         actor_params: flax variables of ``actor``.
         obs: ``(..., 4)`` CartPole observations.
-        shots, noise, mitigate: the PQC mode with ``override_pqc``; without ``noise`` there
-            is no readout confusion to invert and ``mitigate`` must be False or traced.
+        shots, noise, mitigate: the PQC mode with ``override_pqc``; ``noise`` a
+            ``NoiseProfile`` (the paper's circuit) or a ``DeviceNoise`` for the ansatz's
+            qubits; without ``noise`` there is no readout confusion to invert and
+            ``mitigate`` must be False or traced.
         override_pqc: use ``shots``/``noise``/``mitigate`` rather than the module's config.
     """
-    if override_pqc and isinstance(actor, HybridActor):
-        theta = actor.apply(actor_params, method="pqc_theta")
-        beta = encode_beta(obs)
-        if noise is None and not isinstance(mitigate, bool):
-            mitigate = False  # a traced flag over an ideal circuit changes nothing
-        if shots is None:
-            z = pqc_expval(None, beta, theta, noise=noise, mitigate=mitigate)
-        else:
-            z = estimate_from_prob_one(key, prob_one(beta, theta, noise), shots, noise,
-                                       mitigate=mitigate)
+    if override_pqc and hasattr(actor, "inference_expval"):
+        z = actor.apply(actor_params, obs, key, shots, noise, mitigate,
+                        method="inference_expval")
         return actor.apply(actor_params, z, method="head")
     return actor.apply(actor_params, obs, key)
 

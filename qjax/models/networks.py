@@ -136,6 +136,25 @@ class _HybridBase(nn.Module):
         ``model.apply(variables, method="pqc_theta")``."""
         return self.theta
 
+    def pqc_parameters(self) -> dict[str, jax.Array]:
+        """The circuit-side trainable parameters by name, ``{"theta": θ}`` (as every
+        hybrid model: :meth:`CircuitActor.pqc_parameters`)."""
+        return {"theta": self.theta}
+
+    def inference_expval(self, obs: jax.Array, key: jax.Array | None, shots=None,
+                         noise=None, mitigate=False) -> jax.Array:
+        """<Z> as a deployed PQC reads it (no gradient rule), shape ``(...)``: exact or
+        ``1 - 2 k/N`` of ``k ~ Binomial(N, P(read 1))`` (``shots`` may be a traced integer
+        array), under a :class:`~qjax.quantum.NoiseProfile` ``noise``, mitigated where
+        ``mitigate`` (a bool or a traced bool; no effect without noise)."""
+        beta = encode_beta(obs)
+        if noise is None and not isinstance(mitigate, bool):
+            mitigate = False  # a traced flag over an ideal circuit changes nothing
+        if shots is None:
+            return pqc_expval(None, beta, self.theta, noise=noise, mitigate=mitigate)
+        return estimate_from_prob_one(key, prob_one(beta, self.theta, noise), shots, noise,
+                                      mitigate=mitigate)
+
     def head_arrays(self) -> dict[str, jax.Array]:
         """The classical head as arrays, ``model.apply(variables, method="head_arrays")``:
         ``head(z) = relu(z · hidden_kernel.sum(0) + hidden_bias) @ out_kernel + out_bias``
@@ -257,6 +276,31 @@ class _CircuitBase(nn.Module):
         x = jax.lax.stop_gradient(self._inputs(obs))
         return self._squeeze(self.ansatz.circuit.shot_expval(key, x, self.weights,
                                                              self.pqc.shots))
+
+    def inference_expval(self, obs: jax.Array, key: jax.Array | None, shots=None,
+                         noise=None, mitigate=False) -> jax.Array:
+        """``<Z_i>`` as a deployed circuit reads it (no gradient rule), shape as
+        :meth:`expval`: exact or ``shots`` measurements (a traced integer array allowed),
+        under ``noise``, a :class:`~qjax.quantum.DeviceNoise` for the circuit's qubits (the
+        circuit then runs as :meth:`~qjax.quantum.Circuit.to_native` lowers it for the
+        device's couplers), with readout mitigation where ``mitigate``."""
+        c = self.ansatz.circuit
+        if noise is not None:
+            c = c.to_native(noise.coupled_pairs())
+        x = jax.lax.stop_gradient(self._inputs(obs))
+        return self._squeeze(c.readout_estimate(key, x, self.weights, shots, noise=noise,
+                                                mitigate=mitigate))
+
+    def pqc_parameters(self) -> dict[str, jax.Array]:
+        """The circuit-side trainable parameters by name (``weights``, and
+        ``input_scaling`` / ``observable_weights`` where the ansatz has them):
+        ``model.apply(variables, method="pqc_parameters")``."""
+        out = {"weights": self.weights}
+        if self.ansatz.feature_map == "scaled":
+            out["input_scaling"] = self.input_scaling
+        if self.ansatz.observable_weights:
+            out["observable_weights"] = self.observable_weights
+        return out
 
     def _head(self, z: jax.Array) -> jax.Array:
         z = z[..., None] if self.ansatz.circuit.n_qubits == 1 else z

@@ -88,7 +88,7 @@ def sample(key, p, shots):
     """Counts ``(2^n, B)``: one multinomial draw of ``shots`` per column, as a chain of
     conditional binomials ``k_m ~ Bin(N - sum_{l<m} k_l, p_m / (1 - sum_{l<m} p_l))``."""
     p = jnp.clip(p, 0.0, 1.0)
-    left_n = jnp.full(p.shape[1:], float(shots), p.dtype)
+    left_n = jnp.broadcast_to(jnp.asarray(shots, p.dtype), p.shape[1:])
     left_p = jnp.ones(p.shape[1:], p.dtype)
     counts = []
     for m in range(p.shape[0] - 1):
@@ -98,6 +98,27 @@ def sample(key, p, shots):
         left_n, left_p = left_n - k, left_p - p[m]
     counts.append(left_n)
     return jnp.stack(counts)
+
+
+def readout_estimate(circuit, key, x, w, shots, noise, mitigate):
+    """``<Z_i>`` ``(..., n_qubits)`` for inference: exact (``shots=None``) or from the
+    counts of one multinomial draw of ``shots`` (an int or a traced integer array), with
+    the per-qubit readout confusion of ``noise`` inverted where ``mitigate`` (a bool or a
+    traced bool): ``z = (z_read - (e1 - e0)) / (1 - e0 - e1)``. No gradient rule."""
+    A, batch = angles(circuit, x, w)
+    n = circuit.n_qubits
+    signs = _qubit_signs(n, ())
+    flat = np.transpose(signs, (0,) + tuple(range(n, 0, -1))).reshape(n, -1)
+    p = flat_probs(circuit, A, noise)
+    if shots is None:
+        z = jnp.asarray(flat, p.dtype) @ p
+    else:
+        z = jnp.asarray(flat, p.dtype) @ sample(key, p, shots) / jnp.asarray(shots, p.dtype)
+    if noise is not None and not (isinstance(mitigate, bool) and not mitigate):
+        e0 = np.asarray(noise.p1_given_0)[:, None]
+        e1 = np.asarray(noise.p0_given_1)[:, None]
+        z = jnp.where(mitigate, (z - (e1 - e0)) / (1.0 - e0 - e1), z)
+    return to_batch(z, batch)
 
 
 def _estimate(circuit, A, noise, pairs, shots, key):

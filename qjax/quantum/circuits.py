@@ -25,6 +25,8 @@ import dataclasses
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
 from qjax.quantum._simulate import FIXED_Q
 
 __all__ = ["Angle", "Circuit", "Op", "from_qiskit"]
@@ -228,6 +230,21 @@ class Circuit:
         shots = co.check_shot_count(shots)
         A, batch = co.angles(self, x, w)
         return co.to_batch(co.sample(key, co.flat_probs(self, A, noise), shots), batch)
+
+    def readout_estimate(self, key, x, w, shots=None, *, noise=None, mitigate=False):
+        """``<Z_i>`` ``(..., n_qubits)`` as an inference run reads it, no gradient rule:
+        exact (``shots=None``), or from ``shots`` measurements (one multinomial draw over
+        bitstrings; ``shots`` may be a traced integer array, so a sweep does not
+        recompile), with readout-error mitigation of ``noise``'s confusion per qubit where
+        ``mitigate`` (a bool or a traced bool)."""
+        from qjax.quantum import _circuit_ops as co
+
+        self._check(noise)
+        if isinstance(shots, (int, np.integer)) or isinstance(shots, bool):
+            shots = co.check_shot_count(shots)
+        if noise is None and isinstance(mitigate, bool) and mitigate:
+            raise ValueError("readout mitigation needs a noise model")
+        return co.readout_estimate(self, key, x, w, shots, noise, mitigate)
 
     # ------------------------------------------------------------------ parameter shift
     def shot_expval(self, key, x, w, shots: int | None, *, noise=None,

@@ -20,6 +20,7 @@ device does not couple, with the coupling map named.
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Sequence
 
 import jax
@@ -88,6 +89,10 @@ class DeviceNoise:
                    p1_given_0=cols[3], p0_given_1=cols[4], prx_ns=FAKE_ADONIS_PRX_NS,
                    cz_ns=FAKE_ADONIS_CZ_NS, cz_depolarizing=cz,
                    coupling_map=f"IQMFakeAdonis couples {cmap}")
+
+    def to_dict(self) -> dict:
+        """The fields as plain JSON-able values."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
 
     def coupled_pairs(self) -> tuple[tuple[int, int], ...]:
         """The pairs of circuit qubits whose physical qubits the device couples."""
