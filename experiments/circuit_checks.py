@@ -8,12 +8,13 @@ Checks (``tests/quantum/test_circuits.py`` asserts each one's limit on the same 
   circuits over every supported gate against ``qiskit.quantum_info.Statevector``: the
   largest absolute difference.
 * ``basic_simulator_n{1,3}``: ``Circuit.counts`` (20 000 shots) against
-  ``BasicSimulator`` counts of the same bound circuit: the worst ``|z|`` over bitstrings,
-  ``z = (ours - theirs) / sqrt(2 N p (1 - p))`` (two independent samples).
+  ``BasicSimulator`` counts of the same bound circuit: the worst ``z`` over bitstrings,
+  ``z = (|ours - theirs| - 1) / sqrt(2 N p (1 - p))`` (two independent samples; one count
+  of discreteness forgiven).
 * ``aer_fake_adonis_{layout}``: probabilities under :class:`~qjax.quantum.DeviceNoise`
   against ``qiskit-aer`` with ``IQMFakeAdonis().noise_model`` (40 000 shots) of random
   circuits transpiled to the device (``r``, ``cz``) with virtual ``rz`` gates added (aer
-  puts no error on ``rz``): the worst ``|z|``, ``z = (counts - N p) / sqrt(N p (1 - p))``.
+  puts no error on ``rz``): the worst ``z = (|counts - N p| - 1) / sqrt(N p (1 - p))``.
 * ``native_export``: ``Circuit.to_qiskit(native=True)`` (only ``r`` and ``cz``) against the
   plain export, as unitaries (``qiskit.quantum_info.Operator``, global phase removed), for
   random circuits and the presets: the largest absolute matrix-entry difference.
@@ -124,10 +125,17 @@ def basic_simulator_check(n: int, shots: int = 20_000, seeds=range(3)) -> float:
         for key, v in res.get_counts().items():
             theirs[int(key.replace(" ", ""), 2)] = v
         p = np.asarray(c.probs(xv[None], wv), np.float64)[0]
-        sd = np.sqrt(2 * shots * p * (1 - p))
-        z = np.where(sd > 0, (ours - theirs) / np.maximum(sd, 1e-12), np.abs(ours - theirs))
-        worst = max(worst, float(np.max(np.abs(z))))
+        worst = max(worst, _worst_z(ours - theirs, np.sqrt(2 * shots * p * (1 - p))))
     return worst
+
+
+def _worst_z(diff, sd) -> float:
+    """Largest ``(|diff| - 1) / sd`` (at least 0): the deviation in standard deviations, one
+    count of discreteness forgiven (an outcome of probability 1e-6 seen once in 40 000
+    shots is no evidence against the model; its plain z would be ~5)."""
+    excess = np.maximum(np.abs(diff) - 1.0, 0.0)
+    z = np.where(sd > 0, excess / np.maximum(sd, 1e-300), np.where(excess > 0, np.inf, 0.0))
+    return float(np.max(z))
 
 
 @lru_cache(maxsize=1)
@@ -175,9 +183,7 @@ def aer_fake_adonis_check(layout, shots: int = 40_000, seeds=range(2)) -> dict:
         theirs = np.zeros(32)
         for key, v in counts.items():
             theirs[int(key.split(" ")[0], 2)] += v
-        sd = np.sqrt(shots * p * (1 - p))
-        z = np.where(sd > 0, (theirs - shots * p) / np.maximum(sd, 1e-12), theirs)
-        worst = max(worst, float(np.max(np.abs(z))))
+        worst = max(worst, _worst_z(theirs - shots * p, np.sqrt(shots * p * (1 - p))))
         ideal = np.asarray(c.probs(np.zeros((1, 0)), np.zeros(0)))[0]
         noise_visible &= bool(np.sum((theirs / shots - p) ** 2)
                               < np.sum((theirs / shots - ideal) ** 2))

@@ -46,6 +46,7 @@ from qjax.transfer import (
     check_frequencies,
     check_shot_counts,
     full_episode_seconds,
+    deployment_noise,
     recipe_config,
     run_transfer,
     train_or_load,
@@ -206,16 +207,13 @@ def write_outputs(result: TransferResult, out_dir, *, title: str = "",
     return files
 
 
-def noise_from_cli(name: str, qubit: str | None) -> tuple[NoiseProfile, dict]:
-    """``(profile, info)`` for ``--noise``/``--qubit`` (errors list the valid values)."""
+def noise_from_cli(name: str, qubit: str | None, ansatz: str = "paper") -> tuple:
+    """``(noise, info)`` for ``--noise``/``--qubit`` and the ``--ansatz`` deployed on it
+    (:func:`qjax.transfer.deployment_noise`; errors list the valid values)."""
     if name not in NOISE_PRESETS:
         raise ValueError(f"unknown noise preset {name!r}; valid presets: "
                          f"{', '.join(NOISE_PRESETS)}")
-    profile = NoiseProfile.from_name(name, qubit=qubit)
-    info = {"preset": name}
-    if name == "fake_adonis":
-        info["qubit"] = qubit or "QB3"
-    return profile, info
+    return deployment_noise(ansatz, name, qubit)
 
 
 # ------------------------------------------------------------------ markdown summaries
@@ -369,10 +367,23 @@ def summary_markdown(data: dict, training: dict, figures: list[str], durations=N
     return "\n".join(out)
 
 
+def _ansatz(text: str) -> str:
+    from qjax.models.ansatz import parse_spec
+
+    try:
+        parse_spec(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m experiments.transfer_matrix",
                                 description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--ansatz", type=_ansatz, default="paper",
+                   help="the hybrid models' circuit: paper (default), reupload, hsiao, skolik, "
+                        "or NAME:N for N qubits (qjax.models.ansatz)")
     p.add_argument("--recipe", choices=RECIPES, default="paper",
                    help="training recipe (default paper; see docs/transfer_matrix.md)")
     p.add_argument("--seeds", type=_cli.seeds, default=list(range(10)),
@@ -469,12 +480,12 @@ def _validate(args):
                              f"{INT32_MAX}")
     validate.seed_list(args.seeds, name="--seeds")
     shots = check_shot_counts(args.shots)
-    noise, info = noise_from_cli(args.noise, args.qubit)
+    noise, info = noise_from_cli(args.noise, args.qubit, args.ansatz)
     cfg = None
     for f in f_train:  # the recipe's TrainConfig validates episodes / shots too
         cfg = recipe_config(args.recipe, f, episodes=args.episodes,
                             train_shots=args.train_shots, episode_seconds=t_ep,
-                            train_backend=args.train_backend)
+                            train_backend=args.train_backend, ansatz=args.ansatz)
     need = _memory_estimate_bytes(len(args.seeds), cfg.episodes, f_train, f_inf, len(shots),
                                   2 if args.mitigate else 1, args.eval_episodes, t_ep)
     have = _available_memory_bytes()
@@ -490,6 +501,8 @@ def _noise_dirname(info: dict) -> str:
     name = info["preset"]
     if "qubit" in info:
         name += f"_{info['qubit']}"
+    if "qubits" in info:
+        name += "_" + "-".join(info["qubits"])
     return name
 
 
@@ -544,14 +557,15 @@ def main(argv=None) -> int:
     from qjax.agents import CheckpointError
 
     t_all = time.perf_counter()
-    root = args.out / (args.recipe if args.train_backend == "shots"
-                       else f"{args.recipe}_{args.train_backend}")
+    root = args.out / ((args.recipe if args.train_backend == "shots"
+                        else f"{args.recipe}_{args.train_backend}")
+                       + ("" if args.ansatz == "paper" else "_" + args.ansatz.replace(":", "_q")))
     progress = not args.no_progress
     try:
         agents, summary, returns = train_or_load(
             args.recipe, f_train, args.seeds, root / "train", episodes=args.episodes,
             train_shots=args.train_shots, episode_seconds=args.episode_seconds,
-            train_backend=args.train_backend, progress=progress, log=(lambda m: print(m, flush=True)) if progress else None)
+            train_backend=args.train_backend, ansatz=args.ansatz, progress=progress, log=(lambda m: print(m, flush=True)) if progress else None)
     except (ValueError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -574,9 +588,10 @@ def main(argv=None) -> int:
     out = root / (_noise_dirname(info) + ("_greedy" if args.greedy else ""))
     cfg = recipe_config(args.recipe, f_train[0], episodes=args.episodes,
                         train_shots=args.train_shots, episode_seconds=args.episode_seconds,
-                        train_backend=args.train_backend).to_dict()
+                        train_backend=args.train_backend, ansatz=args.ansatz).to_dict()
     cfg.pop("frequency_hz")
-    extra = {"recipe": args.recipe, "train_backend": args.train_backend, "train_config": cfg, "seeds": args.seeds,
+    extra = {"recipe": args.recipe, "train_backend": args.train_backend, "ansatz": args.ansatz,
+             "train_config": cfg, "seeds": args.seeds,
              "greedy": args.greedy, "inference_seed": args.seed,
              "wall_time_s": {"train_or_load": round(t_train, 1), "inference": round(t_inf, 1),
                              "per_f_inf": result.wall_time_s}}

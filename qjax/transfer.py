@@ -48,6 +48,7 @@ from qjax.quantum.noise import NoiseProfile
 from qjax.quantum.sampling import MAX_N
 
 __all__ = [
+    "FAKE_ADONIS_LAYOUT",
     "MAX_SHOTS",
     "PAPER_SHOTS",
     "RECIPES",
@@ -56,6 +57,7 @@ __all__ = [
     "TransferResult",
     "check_frequencies",
     "check_shot_counts",
+    "deployment_noise",
     "full_episode_seconds",
     "load_agents",
     "make_batch_fn",
@@ -147,7 +149,7 @@ def check_shot_counts(values: Sequence[Any]) -> tuple[int, ...]:
 
 def recipe_config(recipe: str, frequency_hz: float, *, episodes: int | None = None,
                   train_shots: int | None = None, episode_seconds: float = 10.0,
-                  train_backend: str = "shots"):
+                  train_backend: str = "shots", ansatz: str = "paper"):
     """The :class:`~qjax.agents.TrainConfig` of a recipe at one training frequency.
 
     * ``paper``: ``hybrid_ps``, 500 episodes, 4096 shots (noiseless), Adam lr 0.05 for both
@@ -165,6 +167,8 @@ def recipe_config(recipe: str, frequency_hz: float, *, episodes: int | None = No
         episode_seconds: simulated time of a full episode (the paper: 10 s).
         train_backend: one of :data:`TRAIN_BACKENDS`; ``exact`` trains ``hybrid_exact``
             with the same hyperparameters (and takes no ``train_shots``).
+        ansatz: the hybrid models' circuit (``"NAME"`` or ``"NAME:N"``,
+            :func:`qjax.models.ansatz.parse_spec`); the recipe is the same for every one.
     """
     from qjax.agents import TrainConfig
 
@@ -190,6 +194,7 @@ def recipe_config(recipe: str, frequency_hz: float, *, episodes: int | None = No
         kw["shots"] = train_shots
     if train_backend == "exact":
         kw["model"] = "hybrid_exact"
+    kw["ansatz"] = ansatz
     kw["solve_window"] = min(100, kw["episodes"])
     return TrainConfig(**kw)
 
@@ -215,6 +220,45 @@ class AgentBatch:
 
     def __len__(self) -> int:
         return len(self.seeds)
+
+
+#: IQMFakeAdonis qubit (index as Qiskit's ``initial_layout``) of each circuit qubit of an
+#: ansatz when deployed: circuit qubit 0 on QB3, the hub of the star (coupled to every
+#: other qubit), then QB1, QB2, QB4, QB5.
+FAKE_ADONIS_LAYOUT = (2, 0, 1, 3, 4)
+
+
+def deployment_noise(ansatz: str, preset: str = "fake_adonis", qubit: str | None = None):
+    """``(noise, info)`` that the actor of ``ansatz`` is deployed on for noise ``preset``.
+
+    The paper's circuit: the single-qubit :class:`~qjax.quantum.noise.NoiseProfile` preset
+    on ``qubit`` (default QB3). Any other ansatz: ``fake_adonis`` only (the device noise of
+    its qubits on :data:`FAKE_ADONIS_LAYOUT`; ``qubit`` must be None or QB3, the hub), or
+    ``noiseless`` (``None``, the ideal circuit; no readout to mitigate).
+
+    Raises:
+        ValueError: a preset the ansatz cannot be deployed on, or a qubit for an ansatz.
+    """
+    from qjax.models import make_ansatz
+    from qjax.quantum.device_noise import DeviceNoise
+
+    a = make_ansatz(ansatz)
+    if a is None:
+        profile = NoiseProfile.from_name(preset, qubit=qubit)
+        info = {"preset": preset}
+        if preset == "fake_adonis":
+            info["qubit"] = qubit or "QB3"
+        return profile, info
+    if qubit not in (None, "QB3"):
+        raise ValueError(f"ansatz {ansatz!r} is deployed with circuit qubit 0 on QB3 (the "
+                         f"hub); --qubit {qubit} applies to the paper's circuit only")
+    if preset == "noiseless":
+        return None, {"preset": "noiseless"}
+    if preset != "fake_adonis":
+        raise ValueError(f"ansatz {ansatz!r}: device noise is modelled for fake_adonis only "
+                         f"(or noiseless), got {preset!r}")
+    noise = DeviceNoise.fake_adonis(FAKE_ADONIS_LAYOUT[:a.circuit.n_qubits])
+    return noise, {"preset": "fake_adonis", "qubits": list(noise.qubits)}
 
 
 def full_episode_seconds(frequencies_hz: Sequence[float],
@@ -255,7 +299,7 @@ def _training_summary(returns: np.ndarray, solved: np.ndarray, max_return: float
 def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Sequence[int],
                   root, *, episodes: int | None = None, train_shots: int | None = None,
                   episode_seconds: float = 10.0, train_backend: str = "shots",
-                  progress: bool = True, log: Callable[[str], None] | None = None,
+                  ansatz: str = "paper", progress: bool = True, log: Callable[[str], None] | None = None,
                   ) -> tuple[AgentBatch, dict, dict]:
     """Train (or, with checkpoints present, load) one ensemble per training frequency.
 
@@ -271,7 +315,7 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
         every agent was solved and frozen).
 
     Args:
-        recipe, episodes, train_shots, episode_seconds, train_backend: as for
+        recipe, episodes, train_shots, episode_seconds, train_backend, ansatz: as for
             :func:`recipe_config`.
         progress: the trainer's progress bar while training.
         log: called with a one-line note before each ensemble that trains (e.g. ``print``).
@@ -283,7 +327,8 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
     summary, all_returns, actor = {}, {}, None
     for f in train_frequencies_hz:
         cfg = recipe_config(recipe, f, episodes=episodes, train_shots=train_shots,
-                            episode_seconds=episode_seconds, train_backend=train_backend)
+                            episode_seconds=episode_seconds, train_backend=train_backend,
+                            ansatz=ansatz)
         run_dir = _run_dir(root, f)
         # resume only an existing run: the trainer writes run.json only for a fresh start
         resume = (run_dir / "run.json").exists()
@@ -505,7 +550,9 @@ def run_transfer(key: jax.Array, agents: AgentBatch, *,
         inference_frequencies_hz: ``f_inf`` values (Hz; ``33`` means 100/3).
         shots: shot budgets per circuit execution.
         episodes: evaluation episodes per (agent, f_inf, shots).
-        noise: device profile; ``None`` only for the ideal circuit without mitigation.
+        noise: device profile (:func:`deployment_noise`: a ``NoiseProfile`` for the paper's
+            circuit, a ``DeviceNoise`` for an ansatz's); ``None`` only for the ideal circuit
+            without mitigation.
         mitigate: also run every episode with readout-error mitigation (same keys).
         greedy: arg-max actions (default: sample from the policy, as in training).
         episode_seconds: simulated time of a full episode.

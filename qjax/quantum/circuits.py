@@ -240,7 +240,7 @@ class Circuit:
         from qjax.quantum import _circuit_ops as co
 
         self._check(noise)
-        if isinstance(shots, (int, np.integer)) or isinstance(shots, bool):
+        if isinstance(shots, (int, np.integer, bool)):
             shots = co.check_shot_count(shots)
         if noise is None and isinstance(mitigate, bool) and mitigate:
             raise ValueError("readout mitigation needs a noise model")

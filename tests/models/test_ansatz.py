@@ -4,6 +4,7 @@ preset is the paper's model, refusals, config round trip."""
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from qiskit.quantum_info import SparsePauliOp, Statevector
@@ -16,7 +17,8 @@ def _obs(n=6, seed=0):
     return jax.random.uniform(jax.random.key(seed), (n, 4), minval=-1.5, maxval=1.5)
 
 
-@pytest.mark.parametrize("name", ["reupload", "hsiao", "skolik"])
+@pytest.mark.parametrize("name", ["reupload", "hsiao", "skolik", "hsiao:1", "hsiao:2",
+                                  "hsiao:4", "skolik:1", "skolik:2", "skolik:4"])
 def test_model_reads_the_circuit_on_its_feature_map(name):
     actor, _ = make_models("hybrid_exact", ansatz=name)
     obs = _obs()
@@ -71,8 +73,6 @@ def test_reupload_shot_gradient_matches_exact_on_average():
 def test_refusals_and_config_round_trip():
     with pytest.raises(ValueError, match="unknown ansatz 'nope'"):
         make_models("hybrid_exact", ansatz="nope")
-    with pytest.raises(ValueError, match="keeps one PQC output per step"):
-        make_models("hybrid_ps", ansatz="hsiao")
     with pytest.raises(ValueError, match="valid ansätze for classical are paper"):
         TrainConfig(model="classical", ansatz="skolik")
     cfg = TrainConfig(model="hybrid_exact", ansatz="skolik", episodes=10)
@@ -81,3 +81,103 @@ def test_refusals_and_config_round_trip():
                                   .to_dict().items() if k != "ansatz"}).ansatz == "paper"
     with pytest.raises(ValueError, match="layers must be a positive integer"):
         make_ansatz("reupload", layers=0)
+
+
+@pytest.mark.parametrize("name", ["hsiao", "skolik"])
+def test_n_qubit_presets_read_every_feature_and_three_is_the_published_circuit(name):
+    for n in (1, 2, 3, 4, 5):
+        a = make_ansatz(f"{name}:{n}")
+        assert a.circuit.n_qubits == n and set(a.features) == {0, 1, 2}
+    assert make_ansatz(f"{name}:3") == make_ansatz(name)
+    gates = [op.gate for op in make_ansatz(name).circuit.ops]
+    if name == "hsiao":
+        assert gates == ["h", "rz", "ry", "rz", "rx"] * 3
+    else:  # L=3 layers of Ry Rz on 3 qubits, a CZ ring, Rx encodings; a final Ry Rz
+        layer = ["ry", "rz"] * 3 + ["cz"] * 3 + ["rx"] * 3
+        assert gates == layer * 3 + ["ry", "rz"] * 3
+    two = [op.qubits for op in make_ansatz("skolik:2").circuit.ops if op.kind == "cz"]
+    assert two == [(0, 1)] * 3  # one CZ per layer: a ring of two would cancel
+
+
+def test_preset_specs_are_refused_with_the_valid_values():
+    from qjax.models.ansatz import parse_spec
+
+    assert parse_spec("hsiao:2") == ("hsiao", 2) and parse_spec("skolik") == ("skolik", 3)
+    with pytest.raises(ValueError, match=r"ansatz 'reupload': qubits must be one of 1, got '2'"):
+        make_ansatz("reupload:2")
+    with pytest.raises(ValueError, match="qubits must be one of 1, 2, 3, 4, 5, got '0'"):
+        make_ansatz("hsiao:0")
+    with pytest.raises(ValueError, match="unknown ansatz 'hsia'"):
+        TrainConfig(model="hybrid_exact", ansatz="hsia:2")
+    cfg = TrainConfig(model="hybrid_ps", ansatz="skolik:4", episodes=3)
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.make_models()[0].ansatz.circuit.n_qubits == 4
+
+
+def test_multi_output_shots_are_one_multinomial_draw_unbiased_within_5_sigma():
+    actor, _ = make_models("hybrid_ps", ansatz="hsiao:2")
+    exact, _ = make_models("hybrid_exact", ansatz="hsiao:2")
+    obs = _obs(3, 4)
+    v = exact.init(jax.random.key(3), obs)
+    want = np.asarray(exact.apply(v, obs, method="expval"))
+    shots, reps = actor.pqc.shots, 400
+    z = np.asarray(jax.vmap(lambda k: actor.apply(v, obs, k, method="measure"))(
+        jax.random.split(jax.random.key(8), reps)))
+    assert z.shape == (reps, 3, 2)
+    # each estimate is a mean of +-1 outcomes of one count vector: on the shot grid
+    np.testing.assert_allclose(np.round(z * shots / 2) * 2 / shots, z, atol=1e-6)
+    se = np.sqrt((1 - want ** 2) / shots / reps)
+    assert np.all(np.abs(z.mean(0) - want) < 5 * se + 1e-6)
+    # the observed path returns the measured values and a parameter-shift gradient
+    k1, k2 = jax.random.split(jax.random.key(9))
+    zm = actor.apply(v, obs, k1, method="measure")
+    g = jax.grad(lambda p: actor.apply({"params": p}, obs, k2, zm).sum())(v["params"])
+    assert np.all(np.isfinite(np.asarray(g["weights"]))) and np.any(g["weights"] != 0)
+
+
+def test_readout_mitigation_of_an_ansatz_is_the_circuit_without_readout_error():
+    import dataclasses
+
+    from qjax.quantum import DeviceNoise
+
+    a = make_ansatz("skolik:2")
+    noise = DeviceNoise.fake_adonis([2, 0])
+    c = a.circuit.to_native(noise.coupled_pairs())
+    clean = dataclasses.replace(noise, p1_given_0=(0.0, 0.0), p0_given_1=(0.0, 0.0))
+    rng = np.random.default_rng(0)
+    x, w = rng.uniform(-1, 1, (5, c.n_inputs)), rng.uniform(-2, 2, c.n_weights)
+    got = np.asarray(c.readout_estimate(None, x, w, noise=noise, mitigate=True))
+    np.testing.assert_allclose(got, np.asarray(c.expval(x, w, noise=clean)), atol=2e-6)
+    raw = np.asarray(c.readout_estimate(None, x, w, noise=noise))
+    np.testing.assert_allclose(raw, np.asarray(c.expval(x, w, noise=noise)), atol=2e-6)
+    assert np.max(np.abs(raw - got)) > 1e-3  # the readout error is visible
+    # traced shot counts and a traced mitigation flag: one program for every value
+    f = jax.jit(jax.vmap(lambda k, n, m: c.readout_estimate(k, x, w, n, noise=noise,
+                                                            mitigate=m)))
+    est = np.asarray(f(jax.random.split(jax.random.key(1), 2000),
+                       jnp.full(2000, 512, jnp.uint32), jnp.arange(2000) % 2 == 1))
+    for m, want in ((0, raw), (1, got)):
+        mean = est[m::2].mean(0)
+        se = est[m::2].std(0) / np.sqrt(1000)
+        assert np.all(np.abs(mean - want) < 5 * se + 1e-6), (m, mean, want)
+
+
+def test_evaluate_deploys_an_ansatz_on_its_device_noise():
+    from qjax.agents.evaluate import actor_logits
+    from qjax.transfer import deployment_noise
+
+    actor, _ = make_models("hybrid_exact", ansatz="hsiao:2")
+    obs = _obs(4, 5)
+    v = actor.init(jax.random.key(4), obs)
+    noise, info = deployment_noise("hsiao:2")
+    assert info["qubits"] == ["QB3", "QB1"]
+    logits = actor_logits(None, actor, v, obs, noise=noise, override_pqc=True)
+    c = actor.ansatz.circuit.to_native(noise.coupled_pairs())
+    x = np.arctan(np.asarray(obs)[:, 1:][:, list(actor.ansatz.features)])
+    z = c.expval(x, v["params"]["weights"], noise=noise)
+    np.testing.assert_allclose(logits, actor.apply(v, z, method="head"), atol=1e-5)
+    assert set(actor.apply(v, method="pqc_parameters")) == {"weights"}
+    with pytest.raises(ValueError, match="fake_adonis only"):
+        deployment_noise("hsiao:2", "vtt_q5")
+    with pytest.raises(ValueError, match="applies to the paper's circuit only"):
+        deployment_noise("skolik", "fake_adonis", "QB1")

@@ -1,82 +1,49 @@
 """from_qiskit circuits against Qiskit: Statevector (exact), BasicSimulator counts (5 sigma),
-qiskit-aer with IQMFakeAdonis on its natives (5 sigma); gradients against autodiff."""
+qiskit-aer with IQMFakeAdonis on its natives (5 sigma), the native export as unitaries;
+gradients against autodiff. The numbers come from :mod:`experiments.circuit_checks` (whose
+``python -m`` command lists every check's worst deviation); ``pytest -s`` prints them."""
 
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from qiskit import QuantumCircuit, transpile
-from qiskit.circuit import ParameterVector
-from qiskit.quantum_info import SparsePauliOp, Statevector
+from qiskit import QuantumCircuit
+from qiskit.quantum_info import Statevector
 
+from experiments.circuit_checks import (
+    LIMITS,
+    _adonis,
+    aer_fake_adonis_check,
+    basic_simulator_check,
+    bind,
+    native_export_check,
+    random_circuit,
+    statevector_check,
+    to_native_check,
+)
 from qjax.quantum import DeviceNoise, from_qiskit
 
-ONE_Q = ("h", "x", "y", "z", "s", "sdg", "sx", "rx", "ry", "rz", "r", "u")
-TWO_Q = ("cz", "cx", "rzz")
 N_SIGMA = 5.0
 
 
-def random_circuit(n, depth, seed, n_in=2, n_w=3):
-    """Random circuit over every supported gate; angles are constants or linear in one
-    input or weight (coefficient and offset random)."""
-    rng = np.random.default_rng(seed)
-    x, w = ParameterVector("x", n_in), ParameterVector("w", n_w)
-
-    def angle():
-        kind = rng.integers(3)
-        if kind == 0:
-            return float(rng.uniform(-3, 3))
-        p = (x if kind == 1 else w)[int(rng.integers(n_in if kind == 1 else n_w))]
-        return float(rng.uniform(-2, 2)) * p + float(rng.uniform(-1, 1))
-
-    qc = QuantumCircuit(n)
-    for _ in range(depth):
-        gates = ONE_Q + (TWO_Q if n > 1 else ())
-        g = gates[rng.integers(len(gates))]
-        if g in TWO_Q:
-            a, b = (int(v) for v in rng.choice(n, 2, replace=False))
-            qc.rzz(angle(), a, b) if g == "rzz" else getattr(qc, g)(a, b)
-        else:
-            q = int(rng.integers(n))
-            n_angles = {"rx": 1, "ry": 1, "rz": 1, "r": 2, "u": 3}.get(g, 0)
-            getattr(qc, g)(*[angle() for _ in range(n_angles)], q)
-    for p in list(x) + list(w):  # every parameter used at least once
-        qc.rx(0.5 * p, int(rng.integers(n)))
-    return qc, x, w
-
-
 def _bind(qc, x, w, xv, wv):
-    return qc.assign_parameters({**dict(zip(x, xv)), **dict(zip(w, wv))})
+    return bind(qc, x, w, xv, wv)
 
 
-def _pauli_z(n, qubits):
-    return SparsePauliOp("".join("Z" if n - 1 - k in qubits else "I" for k in range(n)))
+def _report(name, value, limit):
+    """Print a check's worst deviation (``pytest -s`` shows it) and return it."""
+    print(f"\n[circuit check] {name}: worst {value:.3g} (limit {limit:g})")
+    return value
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_expval_and_probs_match_statevector(n):
-    worst = 0.0
-    for seed in range(3):
-        qc, x, w = random_circuit(n, 12, seed)
-        c = from_qiskit(qc, x, w)
-        rng = np.random.default_rng(100 + seed)
-        xv, wv = rng.uniform(-2, 2, (4, 2)), rng.uniform(-2, 2, 3)
-        pairs = [(0, n - 1)] if n > 1 else []
-        got = np.asarray(c.expval(xv, wv, pairs=pairs))
-        probs = np.asarray(c.probs(xv, wv))
-        assert got.shape == (4, n + len(pairs)) and probs.shape == (4, 2 ** n)
-        for b in range(4):
-            sv = Statevector.from_instruction(_bind(qc, x, w, xv[b], wv))
-            want = [sv.expectation_value(_pauli_z(n, [i])).real for i in range(n)]
-            want += [sv.expectation_value(_pauli_z(n, list(p))).real for p in pairs]
-            worst = max(worst, np.max(np.abs(got[b] - want)),
-                        np.max(np.abs(probs[b] - sv.probabilities())))
-    assert worst < 2e-6, worst
+    worst = _report(f"statevector n={n} |diff|", statevector_check(n), LIMITS["statevector"])
+    assert worst < LIMITS["statevector"], worst
 
 
 def test_batch_jit_and_vmap_over_weights():
@@ -124,31 +91,9 @@ def test_shot_gradient_is_unbiased_within_5_sigma():
 @pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 3])
 def test_counts_match_basic_simulator_within_5_sigma(n):
-    from qiskit.providers.basic_provider import BasicSimulator
-
-    shots = 20_000
-    for seed in range(3):
-        qc, x, w = random_circuit(n, 12, 40 + seed)
-        c = from_qiskit(qc, x, w)
-        xv, wv = np.array([0.3, -1.1]), np.array([0.7, 0.1, -0.5])
-        ours = np.asarray(c.counts(jax.random.key(seed), xv[None], wv, shots))[0]
-        assert ours.sum() == shots
-        bound = _bind(qc, x, w, xv, wv)
-        bound.measure_all()
-        res = BasicSimulator().run(bound, shots=shots, seed_simulator=seed).result()
-        theirs = np.zeros(2 ** n)
-        for key, v in res.get_counts().items():
-            theirs[int(key.replace(" ", ""), 2)] = v
-        p = np.asarray(c.probs(xv[None], wv))[0]
-        sd = np.sqrt(2 * shots * p * (1 - p)) + 1e-9  # difference of two samples
-        assert np.all(np.abs(ours - theirs) < N_SIGMA * sd + 1), (ours, theirs)
-
-
-@lru_cache(maxsize=1)
-def _adonis():
-    from iqm.qiskit_iqm import IQMFakeAdonis
-
-    return IQMFakeAdonis()
+    worst = _report(f"BasicSimulator counts n={n} |z|", basic_simulator_check(n),
+                    LIMITS["basic_simulator"])
+    assert worst < N_SIGMA, worst
 
 
 @pytest.mark.slow
@@ -162,32 +107,41 @@ def test_fake_adonis_tables_are_the_installed_package():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("layout", [[2, 0], [2, 4, 1]])
+@pytest.mark.parametrize("layout", [(2, 0), (2, 4, 1)])
 def test_noise_matches_aer_fake_adonis_within_5_sigma(layout):
-    from qiskit_aer import AerSimulator
+    """Random circuits transpiled to r/cz with virtual rz gates added, against aer."""
+    r = aer_fake_adonis_check(layout)
+    _report(f"aer IQMFakeAdonis layout={layout} |z|", r["worst_z"], LIMITS["aer_fake_adonis"])
+    assert r["worst_z"] < N_SIGMA, r
+    # the ideal circuit is farther away than the noise model (noise is visible)
+    assert r["noise_visible"]
 
-    backend, shots = _adonis(), 40_000
-    n = len(layout)
-    for seed in range(2):
-        qc, x, w = random_circuit(n, 8, 60 + seed)
-        bound = _bind(qc, x, w, [0.4, -0.8], [1.0, -0.3, 0.6])
-        native = transpile(bound, backend, initial_layout=layout, optimization_level=0,
-                           seed_transpiler=seed)
-        c = from_qiskit(native)  # all 5 physical qubits
-        noise = DeviceNoise.fake_adonis(range(5))
-        p = np.asarray(c.probs(np.zeros((1, 0)), np.zeros(0), noise=noise))[0]
-        measured = native.copy()
-        measured.measure_all()
-        sim = AerSimulator(noise_model=backend.noise_model, seed_simulator=seed)
-        counts = sim.run(measured, shots=shots).result().get_counts()
-        theirs = np.zeros(32)
-        for key, v in counts.items():
-            theirs[int(key.split(" ")[0], 2)] += v
-        sd = np.sqrt(shots * p * (1 - p)) + 1e-9
-        assert np.all(np.abs(theirs - shots * p) < N_SIGMA * sd + 1)
-        # the ideal circuit is farther away than the noise model (noise is visible)
-        ideal = np.asarray(c.probs(np.zeros((1, 0)), np.zeros(0)))[0]
-        assert np.sum((theirs / shots - p) ** 2) < np.sum((theirs / shots - ideal) ** 2)
+
+def test_native_export_is_the_same_unitary_in_r_and_cz():
+    r = native_export_check()
+    _report("to_qiskit(native=True) vs Operator |diff|", r["worst_abs_diff"],
+            LIMITS["native_export"])
+    assert r["worst_abs_diff"] < LIMITS["native_export"], r
+    assert r["native_gates"] == ["cz", "r"]
+
+
+def test_to_native_keeps_the_circuit_and_is_accepted_by_device_noise():
+    worst = _report("to_native vs circuit <Z> |diff|", to_native_check(),
+                    LIMITS["to_native"])
+    assert worst < LIMITS["to_native"]
+    qc = QuantumCircuit(3)
+    qc.cz(1, 2)  # QB1-QB2 on the star: routed through QB3 (circuit qubit 0)
+    noise = DeviceNoise.fake_adonis([2, 0, 1])
+    nat = from_qiskit(qc).to_native(noise.coupled_pairs())
+    assert sum(op.kind == "cz" for op in nat.ops) == 7
+    with pytest.raises(ValueError, match="no qubit is coupled to both"):
+        from_qiskit(qc).to_native([(0, 1)])
+    rzz = QuantumCircuit(2)
+    rzz.rzz(0.3, 0, 1)
+    with pytest.raises(ValueError, match="rzz has no native form"):
+        from_qiskit(rzz).to_native()
+    with pytest.raises(ValueError, match="rzz has no native form"):
+        from_qiskit(rzz).to_qiskit(np.zeros(0), np.zeros(0), native=True)
 
 
 def test_refusals():
