@@ -42,11 +42,6 @@ MODELS = ("hybrid_exact", "hybrid_ps")
 #: The default presets: 1 to 4 qubits.
 DEFAULT_ANSATZE = ("paper", "reupload", "hsiao:2", "hsiao:3", "hsiao:4", "skolik:2",
                    "skolik:3", "skolik:4")
-#: Physical IQMFakeAdonis qubit (index, as Qiskit's ``initial_layout``) of circuit qubit i:
-#: QB3 (the hub), then QB1, QB2, QB4, QB5.
-ADONIS_LAYOUT = (2, 0, 1, 3, 4)
-
-
 def _names(kind, check):
     def parse(text):
         names = [n for n in text.split(",") if n]
@@ -114,16 +109,12 @@ def info(spec: str) -> dict:
 
 
 def device_noise(spec: str):
-    """``(noise, noise_info)`` of the deployment: the paper's single-qubit profile on QB3,
-    or the device noise of the ansatz's qubits on :data:`ADONIS_LAYOUT`."""
-    from qjax.quantum import DeviceNoise
-    from qjax.quantum.noise import NoiseProfile
+    """``(noise, noise_info)`` of the deployment (:func:`qjax.transfer.deployment_noise`):
+    the paper's single-qubit profile on QB3, or the device noise of the ansatz's qubits on
+    :data:`qjax.transfer.FAKE_ADONIS_LAYOUT`."""
+    from qjax.transfer import deployment_noise
 
-    n = info(spec)["qubits"]
-    if spec == "paper":
-        return NoiseProfile.fake_adonis("QB3"), {"preset": "fake_adonis", "qubits": ["QB3"]}
-    noise = DeviceNoise.fake_adonis(ADONIS_LAYOUT[:n])
-    return noise, {"preset": "fake_adonis", "qubits": list(noise.qubits)}
+    return deployment_noise(spec, "fake_adonis")
 
 
 def train_config(spec: str, model: str, args):

@@ -77,6 +77,8 @@ def test_changed_recipe_in_same_out_is_refused(tiny_out, capsys):
     (["--noise", "ibm_kyiv"], "fake_adonis, vtt_q5, noiseless"),
     (["--qubit", "QB9"], "QB1, QB2, QB3, QB4, QB5"),
     (["--noise", "vtt_q5", "--qubit", "QB1"], "only to fake_adonis"),
+    (["--ansatz", "hsiao", "--noise", "vtt_q5"], "fake_adonis only"),
+    (["--ansatz", "skolik:2", "--qubit", "QB1"], "applies to the paper's circuit only"),
 ])
 def test_bad_input_refused_before_work(argv, match, tmp_path, capsys):
     assert transfer_matrix.main(argv + ["--out", str(tmp_path / "x")]) == 2
@@ -86,7 +88,8 @@ def test_bad_input_refused_before_work(argv, match, tmp_path, capsys):
 
 @pytest.mark.parametrize("argv", [["--seeds", "0"], ["--eval-episodes", "0"],
                                   ["--recipe", "fast"], ["--episodes", "-1"],
-                                  ["--episode-seconds", "0"]])
+                                  ["--episode-seconds", "0"], ["--ansatz", "nope"],
+                                  ["--ansatz", "reupload:2"]])
 def test_bad_flags_are_argparse_errors(argv, capsys):
     with pytest.raises(SystemExit) as e:
         transfer_matrix.parse_args(argv)
@@ -161,3 +164,19 @@ def test_exact_training_backend(tmp_path, capsys):
     assert transfer_matrix.main(argv[:-2] + ["--train-shots", "64", "--out",
                                              str(tmp_path / "y")]) == 2
     assert "shots backend only" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_ansatz_is_trained_and_deployed_on_its_device_noise(tmp_path):
+    argv = ["--seeds", "1", "--episodes", "2", "--episode-seconds", "1", "--frequencies", "50",
+            "--shots", "128", "--eval-episodes", "1", "--no-progress", "--train-backend",
+            "exact", "--ansatz", "hsiao:2", "--mitigate", "--out", str(tmp_path)]
+    assert transfer_matrix.main(argv) == 0
+    d = tmp_path / "paper_exact_hsiao_q2" / "fake_adonis_QB3-QB1"
+    res = json.loads((d / "transfer.json").read_text())
+    assert res["ansatz"] == "hsiao:2" and res["train_config"]["ansatz"] == "hsiao:2"
+    assert res["noise"]["qubits"] == ["QB3", "QB1"]
+    assert res["noise"]["p1_given_0"] == [0.056, 0.021]  # IQMFakeAdonis QB3, QB1 readout
+    cfg = json.loads((tmp_path / "paper_exact_hsiao_q2" / "train" / "f50Hz" / "agents"
+                      / "seed_0" / "config.json").read_text())
+    assert cfg["ansatz"] == "hsiao:2"

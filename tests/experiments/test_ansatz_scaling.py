@@ -1,0 +1,59 @@
+"""The ansatz-scaling command: run plan, refused flags, the summary tables, a tiny run."""
+
+import json
+
+import pytest
+
+from experiments import ansatz_scaling
+
+
+def test_plan_orders_by_qubits_and_limits_parameter_shift():
+    args = ansatz_scaling.parse_args(["--ansatze", "skolik:4,paper,hsiao:2",
+                                      "--ps-max-qubits", "2"])
+    assert ansatz_scaling.plan(args) == [
+        ("paper", "hybrid_exact"), ("paper", "hybrid_ps"), ("hsiao:2", "hybrid_exact"),
+        ("hsiao:2", "hybrid_ps"), ("skolik:4", "hybrid_exact")]
+    default = ansatz_scaling.parse_args([])
+    assert len(default.seeds) == 50 and default.transfer_shots == [128, 256, 512, 1024]
+    assert {ansatz_scaling.info(a)["qubits"] for a in default.ansatze} == {1, 2, 3, 4}
+    assert ansatz_scaling.train_config("hsiao:2", "hybrid_ps", default).shots == 1024
+
+
+@pytest.mark.parametrize("argv", [["--ansatze", "hsiao:9"], ["--ansatze", "nope"],
+                                  ["--models", "classical"], ["--ansatze", "paper,paper"],
+                                  ["--transfer-shots", "0"], ["--ps-max-qubits", "0"]])
+def test_bad_flags_are_argparse_errors(argv):
+    with pytest.raises(SystemExit) as e:
+        ansatz_scaling.parse_args(argv)
+    assert e.value.code == 2
+
+
+def test_tables_show_every_row_and_cell():
+    t = {"frequencies_hz": [50.0, 100.0], "shots": [128, 1024], "episodes_per_agent": 2,
+         "mean_s": [[1.0, 2.0], [3.0, 4.5]], "sem_s": [[0.1, 0.2], [0.3, 0.4]],
+         "full_seconds": [10.0, 10.0]}
+    rows = [{"ansatz": "hsiao:2", "model": "hybrid_exact", "qubits": 2,
+             "circuit_parameters": 6, "episodes": 500, "seeds": 3, "solved": 2,
+             "episodes_to_solve_mean": 120.4, "episodes_to_solve_sem": 10.2,
+             "train_wall_s": 12.0, "transfer": t}]
+    md = ansatz_scaling.tables(rows, 500)
+    assert "| hsiao:2 | 2 | 6 | hybrid_exact | 500 | 2/3 | 120 ± 10 | 12 |" in md
+    assert "| hsiao:2 | hybrid_exact | 1.00 ± 0.10 | 2.00 ± 0.20 | 3.00 ± 0.30 | 4.50 ± 0.40 |" in md
+    assert "50 Hz, 128 | 50 Hz, 1024 | 100 Hz, 128 | 100 Hz, 1024" in md
+
+
+@pytest.mark.slow
+def test_tiny_run_writes_summary_and_figure(tmp_path):
+    out = tmp_path / "as"
+    ansatz_scaling.main(["--seeds", "2", "--episodes", "2", "--ansatze", "paper,skolik:2",
+                         "--models", "hybrid_exact", "--transfer-episodes", "1",
+                         "--transfer-shots", "128", "--transfer-frequencies", "50",
+                         "--no-progress", "--out", str(out)])
+    data = json.loads((out / "summary.json").read_text())
+    assert [(r["ansatz"], r["model"]) for r in data["rows"]] == [
+        ("paper", "hybrid_exact"), ("skolik:2", "hybrid_exact")]
+    assert data["rows"][1]["transfer"]["noise"]["qubits"] == ["QB3", "QB1"]
+    for r in data["rows"]:
+        assert 0 < r["transfer"]["mean_s"][0][0] <= 10.0
+    assert (out / "ansatz_scaling.png").read_bytes()[:4] == b"\x89PNG"
+    assert "| skolik:2 | 2 |" in (out / "summary.md").read_text()
