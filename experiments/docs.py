@@ -18,7 +18,9 @@ a table is written once and the numbers always come from a run.
 
 Block names: ``transfer/<recipe>-<backend>/<block>`` with ``<block>`` one of ``training``,
 ``claims``, ``<mode>-<N>`` (``unmitigated-128``, ...); ``transfer/claims`` (every
-``--transfer`` run side by side); ``ensemble/summary``.
+``--transfer`` run side by side); ``ensemble/summary``; ``ansatz_scaling/summary``
+(``--ansatz-scaling``); ``circuit_checks`` (``--circuit-checks``, the JSON of
+``python -m experiments.circuit_checks``).
 """
 
 from __future__ import annotations
@@ -99,6 +101,24 @@ def ensemble_blocks(run_dir: Path, figures_dir: Path) -> dict[str, str]:
     return {"ensemble/summary": (run_dir / "summary.md").read_text()}
 
 
+def ansatz_scaling_blocks(run_dir: Path, figures_dir: Path) -> dict[str, str]:
+    """The ansatz-scaling study's ``summary.md`` tables and its figure."""
+    dest = figures_dir / "ansatz_scaling"
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(run_dir / "ansatz_scaling.png", dest / "ansatz_scaling.png")
+    return {"ansatz_scaling/summary": (run_dir / "summary.md").read_text()}
+
+
+def circuit_checks_block(path: Path) -> dict[str, str]:
+    """The table of ``python -m experiments.circuit_checks``'s JSON."""
+    data = json.loads(path.read_text())
+    lines = ["| check | worst | limit |", "|---|---|---|"]
+    for name, r in data.items():
+        key = "worst_z" if "worst_z" in r else "worst_abs_diff"
+        lines.append(f"| {name} | {key.replace('_', ' ')} {r[key]:.3g} | {r['limit']:g} |")
+    return {"circuit_checks": "\n".join(lines) + "\n"}
+
+
 def _run_dir(text: str) -> Path:
     p = Path(text)
     if not p.is_dir():
@@ -113,6 +133,10 @@ def main(argv=None) -> int:
                    help="transfer-matrix output dirs (<out>/<recipe>[_exact]/<noise>)")
     p.add_argument("--ensemble", type=_run_dir, default=None, metavar="RUN_DIR",
                    help="the ensemble study's --out")
+    p.add_argument("--ansatz-scaling", type=_run_dir, default=None, metavar="RUN_DIR",
+                   help="the ansatz-scaling study's --out")
+    p.add_argument("--circuit-checks", type=Path, default=None, metavar="JSON",
+                   help="python -m experiments.circuit_checks's --out")
     p.add_argument("--docs", type=_run_dir, default=ROOT / "docs",
                    help="the docs directory (default: the repository's docs/)")
     p.add_argument("--readme", type=Path, default=None,
@@ -128,8 +152,19 @@ def main(argv=None) -> int:
             for name in ("summary.md", "learning_curves.png", "episodes_to_solve.png"):
                 if not (args.ensemble / name).is_file():
                     raise ValueError(f"{args.ensemble} holds no {name}: not an ensemble run")
+        if args.ansatz_scaling is not None:
+            for name in ("summary.md", "ansatz_scaling.png"):
+                if not (args.ansatz_scaling / name).is_file():
+                    raise ValueError(f"{args.ansatz_scaling} holds no {name}: not an "
+                                     "ansatz-scaling run")
+        if args.circuit_checks is not None and not args.circuit_checks.is_file():
+            raise ValueError(f"{args.circuit_checks} is not a file")
         figures = args.docs / "figures"
         blocks = transfer_blocks(args.transfer, figures)
+        if args.ansatz_scaling is not None:
+            blocks.update(ansatz_scaling_blocks(args.ansatz_scaling, figures))
+        if args.circuit_checks is not None:
+            blocks.update(circuit_checks_block(args.circuit_checks))
         if args.ensemble is not None:
             blocks.update(ensemble_blocks(args.ensemble, figures))
         used = set()

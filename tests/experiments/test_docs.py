@@ -120,3 +120,27 @@ def test_readme_beside_the_docs_is_filled_too(tmp_path):
     assert docs.main(["--transfer", str(shots_run), "--docs", str(docs_dir)]) == 0
     text = readme.read_text()
     assert "stale" not in text and "shots training (paper recipe)" in text
+
+
+def test_ansatz_scaling_and_circuit_checks_fill_their_markers(tmp_path):
+    run = tmp_path / "as"
+    run.mkdir()
+    (run / "summary.md").write_text("| ansatz | model |\n|---|---|\n| hsiao:2 | hybrid_ps |\n")
+    (run / "ansatz_scaling.png").write_bytes(b"\x89PNG\r\n\x1a\nfake")
+    checks = tmp_path / "checks.json"
+    checks.write_text(json.dumps({"statevector_n2": {"worst_abs_diff": 3.1e-7, "limit": 2e-6},
+                                  "aer_fake_adonis_2-0": {"worst_z": 2.25, "limit": 5.0,
+                                                          "noise_visible": True}}))
+    docs_dir = tmp_path / "docs"
+    docs_dir.mkdir()
+    (docs_dir / "c.md").write_text("a\n<!-- generated: ansatz_scaling/summary -->\nold\n"
+                                   "<!-- end generated -->\nb\n<!-- generated: circuit_checks"
+                                   " -->\nold\n<!-- end generated -->\n")
+    assert docs.main(["--ansatz-scaling", str(run), "--circuit-checks", str(checks),
+                      "--docs", str(docs_dir)]) == 0
+    text = (docs_dir / "c.md").read_text()
+    assert "| hsiao:2 | hybrid_ps |" in text and "old" not in text
+    assert "| statevector_n2 | worst abs diff 3.1e-07 | 2e-06 |" in text
+    assert "| aer_fake_adonis_2-0 | worst z 2.25 | 5 |" in text
+    assert (docs_dir / "figures" / "ansatz_scaling" / "ansatz_scaling.png").is_file()
+    assert docs.main(["--ansatz-scaling", str(tmp_path), "--docs", str(docs_dir)]) == 2
