@@ -205,10 +205,11 @@ def _fmt(m, s, digits=0):
 
 def tables(rows: list[dict], episodes: int) -> str:
     """The two markdown tables of ``summary.md`` (training, deployment)."""
-    lines = ["Training at 50 Hz; episodes to solve: mean ± standard error over the solved "
-             "seeds (cap: the episode cap of the ensemble).", "",
-             "| ansatz | qubits | circuit params | model | cap | solved | episodes to solve | "
-             "train wall (s) |", "|---|---|---|---|---|---|---|---|"]
+    intro = ("Training at 50 Hz; episodes to solve: mean ± standard error over the solved "
+             "seeds (cap: the episode cap of the ensemble).")
+    head_row = ("| ansatz | qubits | circuit params | model | cap | solved | episodes to solve "
+                "| train wall (s) |")
+    lines = [intro, "", head_row, "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['ansatz']} | {r['qubits']} | {r['circuit_parameters']} | "
                      f"{r['model']} | {r['episodes']} | {r['solved']}/{r['seeds']} | "
@@ -219,11 +220,11 @@ def tables(rows: list[dict], episodes: int) -> str:
         cols = [(i, j) for i in range(len(t0["frequencies_hz"]))
                 for j in range(len(t0["shots"]))]
         head = " | ".join(f"{t0['frequencies_hz'][i]:g} Hz, {t0['shots'][j]}" for i, j in cols)
-        lines += ["", f"Deployed on IQMFakeAdonis noise (unmitigated): balancing duration (s), "
-                  f"mean ± standard error over agents of {t0['episodes_per_agent']} episodes "
-                  f"each; a full episode is {', '.join(f'{s:g}' for s in t0['full_seconds'])} "
-                  "s. Columns: inference frequency, shots per circuit.", "",
-                  f"| ansatz | model | {head} |", "|---|---|" + "---|" * len(cols)]
+        full = ", ".join(f"{s:g}" for s in t0["full_seconds"])
+        note = ("Deployed on IQMFakeAdonis noise (unmitigated): balancing duration (s), mean "
+                f"± standard error over agents of {t0['episodes_per_agent']} episodes each; a "
+                f"full episode is {full} s. Columns: inference frequency, shots per circuit.")
+        lines += ["", note, "", f"| ansatz | model | {head} |", "|---|---|" + "---|" * len(cols)]
         for r in rows:
             t = r["transfer"]
             cells = [_fmt(t["mean_s"][i][j], None if t["sem_s"] is None else t["sem_s"][i][j],

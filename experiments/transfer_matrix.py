@@ -36,7 +36,7 @@ import numpy as np
 from experiments import _cli
 from qjax import validate
 from qjax.env import PAPER_FREQUENCIES_HZ, frequency_label, paper_frequency
-from qjax.quantum.noise import FAKE_ADONIS_QUBITS, NOISE_PRESETS, NoiseProfile
+from qjax.quantum.noise import FAKE_ADONIS_QUBITS, NOISE_PRESETS
 from qjax.transfer import (
     MAX_SHOTS,
     PAPER_SHOTS,
@@ -45,8 +45,8 @@ from qjax.transfer import (
     TransferResult,
     check_frequencies,
     check_shot_counts,
-    full_episode_seconds,
     deployment_noise,
+    full_episode_seconds,
     recipe_config,
     run_transfer,
     train_or_load,

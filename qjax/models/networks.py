@@ -20,6 +20,7 @@ from qjax.env import encode_beta, reduced_state
 from qjax.models.ansatz import Ansatz, make_ansatz
 from qjax.models.pqc import PQCConfig
 from qjax.quantum import estimate_from_prob_one, observed_shot_expval, pqc_expval, prob_one
+from qjax.quantum.noise import NoiseProfile
 
 __all__ = [
     "MODEL_NAMES",
@@ -147,6 +148,9 @@ class _HybridBase(nn.Module):
         ``1 - 2 k/N`` of ``k ~ Binomial(N, P(read 1))`` (``shots`` may be a traced integer
         array), under a :class:`~qjax.quantum.NoiseProfile` ``noise``, mitigated where
         ``mitigate`` (a bool or a traced bool; no effect without noise)."""
+        if noise is not None and not isinstance(noise, NoiseProfile):
+            raise ValueError("the paper's circuit runs under a single-qubit NoiseProfile, got "
+                             f"{type(noise).__name__}")
         beta = encode_beta(obs)
         if noise is None and not isinstance(mitigate, bool):
             mitigate = False  # a traced flag over an ideal circuit changes nothing
@@ -284,8 +288,13 @@ class _CircuitBase(nn.Module):
         under ``noise``, a :class:`~qjax.quantum.DeviceNoise` for the circuit's qubits (the
         circuit then runs as :meth:`~qjax.quantum.Circuit.to_native` lowers it for the
         device's couplers), with readout mitigation where ``mitigate``."""
+        from qjax.quantum.device_noise import DeviceNoise
+
         c = self.ansatz.circuit
         if noise is not None:
+            if not isinstance(noise, DeviceNoise):
+                raise ValueError(f"ansatz {self.ansatz.name!r} runs under a DeviceNoise for its "
+                                 f"{c.n_qubits} qubits, got {type(noise).__name__}")
             c = c.to_native(noise.coupled_pairs())
         x = jax.lax.stop_gradient(self._inputs(obs))
         return self._squeeze(c.readout_estimate(key, x, self.weights, shots, noise=noise,

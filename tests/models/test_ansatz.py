@@ -181,3 +181,23 @@ def test_evaluate_deploys_an_ansatz_on_its_device_noise():
         deployment_noise("hsiao:2", "vtt_q5")
     with pytest.raises(ValueError, match="applies to the paper's circuit only"):
         deployment_noise("skolik", "fake_adonis", "QB1")
+
+
+@pytest.mark.slow
+def test_trainer_runs_parameter_shift_on_a_multi_output_ansatz():
+    from qjax.agents import train
+    from qjax.agents.acting import episode_keys, make_rollout
+
+    cfg = TrainConfig(model="hybrid_ps", ansatz="hsiao:2", episodes=3, shots=128,
+                      episode_seconds=1.0, solve_window=3)
+    res = train(cfg, [0, 1], progress=False)
+    assert np.all(np.isfinite(res.returns)) and res.returns.shape == (2, 3)
+    actor, _ = cfg.make_models()
+    v0 = actor.init(jax.random.key(0), jnp.zeros((1, 4)), jax.random.key(1))
+    w = np.asarray(res.actor_params["params"]["weights"])
+    assert w.shape == (2, 6) and not np.allclose(w[0], w[1])
+    # the rollout keeps the measured <Z_0>, <Z_1> of every step, on the 128-shot grid
+    ro = make_rollout(cfg, actor)(v0, episode_keys(jax.random.key_data(jax.random.key(5)), 0))
+    z = np.asarray(ro.traj.pqc_out)[np.asarray(ro.traj.valid)]
+    assert z.shape[1] == 2 and z.shape[0] >= 1
+    np.testing.assert_allclose(np.round(z * 64) / 64, z, atol=1e-6)
