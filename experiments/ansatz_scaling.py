@@ -6,6 +6,7 @@ qubits trained side by side, then run on fake-Adonis noise.
         [--models hybrid_exact,hybrid_ps] [--shots 1024] [--ps-episodes N] [--ps-max-qubits 4]
         [--transfer-frequencies 50,100] [--transfer-shots 128,256,512,1024]
         [--transfer-episodes 10] [--out runs/ansatz_scaling]
+    python -m experiments.ansatz_scaling --merge RUN_DIR [RUN_DIR ...] --out DIR
 
 For each preset (``NAME:N``: the preset on N qubits, :func:`qjax.models.ansatz.parse_spec`)
 and model (``hybrid_exact``: exact expectation, autodiff; ``hybrid_ps``: ``--shots``
@@ -94,6 +95,9 @@ def parse_args(argv=None):
                    default=10)
     p.add_argument("--out", type=Path, default=Path("runs/ansatz_scaling"))
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--merge", type=Path, nargs="+", default=None, metavar="RUN_DIR",
+                   help="train nothing: write the rows of these runs' summary.json together "
+                        "into --out (runs split over several processes)")
     return p.parse_args(argv)
 
 
@@ -270,9 +274,25 @@ def write(rows, out: Path, episodes: int) -> None:
     plt.close(fig)
 
 
+def merge(run_dirs: list[Path]) -> list[dict]:
+XX
+    first); an (ansatz, model) present twice is refused."""
+    rows, seen = [], set()
+    for d in run_dirs:
+        for r in json.loads((d / "summary.json").read_text())["rows"]:
+            key = (r["ansatz"], r["model"])
+            if key in seen:
+                raise ValueError(f"{key} is in two of the merged runs")
+            seen.add(key)
+            rows.append(r)
+    return sorted(rows, key=lambda r: (r["qubits"], r["ansatz"], MODELS.index(r["model"])))
+
+
 def main(argv=None):
     args = parse_args(argv)
-    rows = run(args)
+    rows = merge(args.merge) if args.merge else run(args)
+    if args.merge:
+        write(rows, args.out, args.episodes)
     print(f"wrote {args.out / 'summary.md'} and {args.out / 'ansatz_scaling.png'}")
     print(tables(rows, args.episodes))
 

@@ -42,6 +42,25 @@ def test_tables_show_every_row_and_cell():
     assert "50 Hz, 128 | 50 Hz, 1024 | 100 Hz, 128 | 100 Hz, 1024" in md
 
 
+def test_merge_orders_rows_and_refuses_duplicates(tmp_path):
+    def run(name, rows):
+        d = tmp_path / name
+        d.mkdir()
+        (d / "summary.json").write_text(json.dumps({"rows": rows}))
+        return d
+
+    def row(a, m, q):
+        return {"ansatz": a, "model": m, "qubits": q}
+
+    a = run("a", [row("paper", "hybrid_ps", 1), row("skolik:2", "hybrid_exact", 2)])
+    b = run("b", [row("hsiao:4", "hybrid_exact", 4), row("paper", "hybrid_exact", 1)])
+    got = [(r["ansatz"], r["model"]) for r in ansatz_scaling.merge([a, b])]
+    assert got == [("paper", "hybrid_exact"), ("paper", "hybrid_ps"),
+                   ("skolik:2", "hybrid_exact"), ("hsiao:4", "hybrid_exact")]
+    with pytest.raises(ValueError, match="in two of the merged runs"):
+        ansatz_scaling.merge([a, a])
+
+
 @pytest.mark.slow
 def test_tiny_run_writes_summary_and_figure(tmp_path):
     out = tmp_path / "as"
