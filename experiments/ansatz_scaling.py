@@ -275,8 +275,8 @@ def write(rows, out: Path, episodes: int) -> None:
 
 
 def merge(run_dirs: list[Path]) -> list[dict]:
-XX
-    first); an (ansatz, model) present twice is refused."""
+    """The rows of several runs' ``summary.json``, ordered by qubits, ansatz, then model
+    (exact first); an (ansatz, model) present twice is refused."""
     rows, seen = [], set()
     for d in run_dirs:
         for r in json.loads((d / "summary.json").read_text())["rows"]:
