@@ -54,7 +54,7 @@ def random_circuit(n, depth, seed, n_in=2, n_w=3, gates=None):
         return float(rng.uniform(-2, 2)) * p + float(rng.uniform(-1, 1))
 
     qc = QuantumCircuit(n)
-    pool = gates or (ONE_Q + (TWO_Q if n > 1 else ()))
+    pool = tuple(g for g in (gates or ONE_Q + TWO_Q) if n > 1 or g not in TWO_Q)
     for _ in range(depth):
         g = pool[rng.integers(len(pool))]
         if g in TWO_Q:
