@@ -20,6 +20,7 @@ from qjax.env import encode_beta, reduced_state
 from qjax.models.ansatz import Ansatz, make_ansatz
 from qjax.models.pqc import PQCConfig
 from qjax.quantum import estimate_from_prob_one, observed_shot_expval, pqc_expval, prob_one
+from qjax.quantum.noise import NoiseProfile
 
 __all__ = [
     "MODEL_NAMES",
@@ -33,6 +34,7 @@ __all__ = [
     "RepeatedDense",
     "TorchDense",
     "make_models",
+    "pqc_output_shape",
 ]
 
 #: The three model names of the ensemble study.
@@ -134,6 +136,28 @@ class _HybridBase(nn.Module):
         """θ, the PQC's trainable angle (radians, shape ``()``):
         ``model.apply(variables, method="pqc_theta")``."""
         return self.theta
+
+    def pqc_parameters(self) -> dict[str, jax.Array]:
+        """The circuit-side trainable parameters by name, ``{"theta": θ}`` (as every
+        hybrid model: :meth:`CircuitActor.pqc_parameters`)."""
+        return {"theta": self.theta}
+
+    def inference_expval(self, obs: jax.Array, key: jax.Array | None, shots=None,
+                         noise=None, mitigate=False) -> jax.Array:
+        """<Z> as a deployed PQC reads it (no gradient rule), shape ``(...)``: exact or
+        ``1 - 2 k/N`` of ``k ~ Binomial(N, P(read 1))`` (``shots`` may be a traced integer
+        array), under a :class:`~qjax.quantum.NoiseProfile` ``noise``, mitigated where
+        ``mitigate`` (a bool or a traced bool; no effect without noise)."""
+        if noise is not None and not isinstance(noise, NoiseProfile):
+            raise ValueError("the paper's circuit runs under a single-qubit NoiseProfile, got "
+                             f"{type(noise).__name__}")
+        beta = encode_beta(obs)
+        if noise is None and not isinstance(mitigate, bool):
+            mitigate = False  # a traced flag over an ideal circuit changes nothing
+        if shots is None:
+            return pqc_expval(None, beta, self.theta, noise=noise, mitigate=mitigate)
+        return estimate_from_prob_one(key, prob_one(beta, self.theta, noise), shots, noise,
+                                      mitigate=mitigate)
 
     def head_arrays(self) -> dict[str, jax.Array]:
         """The classical head as arrays, ``model.apply(variables, method="head_arrays")``:
@@ -257,6 +281,36 @@ class _CircuitBase(nn.Module):
         return self._squeeze(self.ansatz.circuit.shot_expval(key, x, self.weights,
                                                              self.pqc.shots))
 
+    def inference_expval(self, obs: jax.Array, key: jax.Array | None, shots=None,
+                         noise=None, mitigate=False) -> jax.Array:
+        """``<Z_i>`` as a deployed circuit reads it (no gradient rule), shape as
+        :meth:`expval`: exact or ``shots`` measurements (a traced integer array allowed),
+        under ``noise``, a :class:`~qjax.quantum.DeviceNoise` for the circuit's qubits (the
+        circuit then runs as :meth:`~qjax.quantum.Circuit.to_native` lowers it for the
+        device's couplers), with readout mitigation where ``mitigate``."""
+        from qjax.quantum.device_noise import DeviceNoise
+
+        c = self.ansatz.circuit
+        if noise is not None:
+            if not isinstance(noise, DeviceNoise):
+                raise ValueError(f"ansatz {self.ansatz.name!r} runs under a DeviceNoise for its "
+                                 f"{c.n_qubits} qubits, got {type(noise).__name__}")
+            c = c.to_native(noise.coupled_pairs())
+        x = jax.lax.stop_gradient(self._inputs(obs))
+        return self._squeeze(c.readout_estimate(key, x, self.weights, shots, noise=noise,
+                                                mitigate=mitigate))
+
+    def pqc_parameters(self) -> dict[str, jax.Array]:
+        """The circuit-side trainable parameters by name (``weights``, and
+        ``input_scaling`` / ``observable_weights`` where the ansatz has them):
+        ``model.apply(variables, method="pqc_parameters")``."""
+        out = {"weights": self.weights}
+        if self.ansatz.feature_map == "scaled":
+            out["input_scaling"] = self.input_scaling
+        if self.ansatz.observable_weights:
+            out["observable_weights"] = self.observable_weights
+        return out
+
     def _head(self, z: jax.Array) -> jax.Array:
         z = z[..., None] if self.ansatz.circuit.n_qubits == 1 else z
         h = nn.relu(self.hidden_layer(self._read(z)))
@@ -328,6 +382,15 @@ class ClassicalCritic(_ClassicalBase):
         return self._mlp(obs)[..., 0]
 
 
+def pqc_output_shape(module) -> tuple[int, ...]:
+    """The shape of one observation's PQC output ``z`` (what ``measure`` returns and
+    ``head`` takes): ``()`` for one-qubit circuits, ``(n_qubits,)`` else; ``()`` for the
+    classical models (which have none)."""
+    ansatz = getattr(module, "ansatz", None)
+    n = 1 if ansatz is None else ansatz.circuit.n_qubits
+    return () if n == 1 else (n,)
+
+
 def make_models(model_name: str, pqc: PQCConfig | None = None,
                 ansatz: str | Ansatz | None = "paper"):
     """The ``(actor, critic)`` pair of one of :data:`MODEL_NAMES`.
@@ -369,8 +432,4 @@ def make_models(model_name: str, pqc: PQCConfig | None = None,
     if pqc.noise is not None:
         raise ValueError(f"ansatz {ansatz.name!r}: the single-qubit noise profile models the "
                          "paper's circuit only; use DeviceNoise with a Circuit directly")
-    if pqc.shots is not None and ansatz.n_outputs != 1:
-        raise ValueError(f"ansatz {ansatz.name!r} reads {ansatz.n_outputs} outputs: the "
-                         "trainer's finite-shot path keeps one PQC output per step (use "
-                         "hybrid_exact, or a one-qubit ansatz such as reupload)")
     return CircuitActor(ansatz=ansatz, pqc=pqc), CircuitCritic(ansatz=ansatz, pqc=pqc)

@@ -25,6 +25,8 @@ import dataclasses
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
 from qjax.quantum._simulate import FIXED_Q
 
 __all__ = ["Angle", "Circuit", "Op", "from_qiskit"]
@@ -229,6 +231,21 @@ class Circuit:
         A, batch = co.angles(self, x, w)
         return co.to_batch(co.sample(key, co.flat_probs(self, A, noise), shots), batch)
 
+    def readout_estimate(self, key, x, w, shots=None, *, noise=None, mitigate=False):
+        """``<Z_i>`` ``(..., n_qubits)`` as an inference run reads it, no gradient rule:
+        exact (``shots=None``), or from ``shots`` measurements (one multinomial draw over
+        bitstrings; ``shots`` may be a traced integer array, so a sweep does not
+        recompile), with readout-error mitigation of ``noise``'s confusion per qubit where
+        ``mitigate`` (a bool or a traced bool)."""
+        from qjax.quantum import _circuit_ops as co
+
+        self._check(noise)
+        if isinstance(shots, (int, np.integer, bool)):
+            shots = co.check_shot_count(shots)
+        if noise is None and isinstance(mitigate, bool) and mitigate:
+            raise ValueError("readout mitigation needs a noise model")
+        return co.readout_estimate(self, key, x, w, shots, noise, mitigate)
+
     # ------------------------------------------------------------------ parameter shift
     def shot_expval(self, key, x, w, shots: int | None, *, noise=None,
                     pairs: Sequence[tuple[int, int]] = ()):
@@ -264,12 +281,32 @@ class Circuit:
         return co.to_batch(co.observed(self, noise, pairs, shots, flat, A, key), batch)
 
     # ------------------------------------------------------------------ export
-    def to_qiskit(self, x, w, *, measure: bool = True):
-        """A bound ``qiskit.QuantumCircuit`` for one input ``x (n_inputs,)`` and ``w``
-        (the primitive ops as ``rx/ry/rz/rzz/cz/cx`` and the fixed gates)."""
+    def to_qiskit(self, x, w, *, measure: bool = True, native: bool = False):
+        """A bound ``qiskit.QuantumCircuit`` for one input ``x (n_inputs,)`` and ``w``: the
+        primitive ops as ``rx/ry/rz/rzz/cz/cx`` and the fixed gates, or with ``native=True``
+        IQM's natives: every single-qubit gate as ``r`` (PRX) gates (``rx(a) = r(a, 0)``,
+        ``ry(a) = r(a, pi/2)``, anything else two ``r`` by Qiskit's ``RR`` Euler
+        decomposition), ``cx`` as ``H cz H`` in ``r``; ``rzz`` is refused."""
         from qjax.quantum import _circuit_ops as co
 
-        return co.to_qiskit(self, x, w, measure)
+        return co.to_qiskit(self, x, w, measure, native)
+
+    def to_native(self, couplers: Sequence[tuple[int, int]] | None = None) -> Circuit:
+        """The same unitary in IQM's gate set, for :class:`DeviceNoise`: ``rx(a) = r(a, 0)``,
+        ``ry(a) = r(a, pi/2)`` (one PRX each), ``rz`` kept as a virtual (noiseless) Z,
+        ``h = rz(pi) r(-pi/2, pi/2)``, ``x, y, sx, sxdg`` one PRX, ``z, s, sdg, t, tdg`` a
+        virtual Z, ``cx = H_t cz H_t``. With ``couplers`` (pairs of circuit qubits the
+        device couples, e.g. :meth:`DeviceNoise.coupled_pairs`), a ``cz`` on an uncoupled
+        pair is routed through a qubit coupled to both, ``SWAP(a, c) cz(c, b) SWAP(a, c)``
+        with ``SWAP`` as three ``H cz H``. ``u`` becomes ``rz ry rz``; ``rzz`` is refused.
+
+        Raises:
+            ValueError: a gate with no native form here, or an uncoupled pair with no
+                common neighbour.
+        """
+        from qjax.quantum import _circuit_ops as co
+
+        return co.to_native(self, couplers)
 
     @property
     def n_variable_angles(self) -> int:
