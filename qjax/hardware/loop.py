@@ -113,18 +113,19 @@ def numpy_head(actor, variables) -> Callable[[float], np.ndarray]:
     return head
 
 
-def circuit_head(ansatz, variables) -> Callable[[Any], np.ndarray]:
+def circuit_head(actor, variables) -> Callable[[Any], np.ndarray]:
     """``z -> logits (2,)`` of a ``CircuitActor``'s head (observable weights, the repeated
-    dense layer, ReLU, the output layer) in float64 numpy, from its variables; ``z`` is a
-    float for one qubit, ``(n_qubits,)`` otherwise. Equal to ``actor.apply(variables, z,
-    method="head")`` (tested)."""
+    dense layer, ReLU, the output layer) in float64 numpy, from the arrays the module
+    gives (``actor.apply(variables, method="head_arrays")``); ``z`` is a float for one
+    qubit, ``(n_qubits,)`` otherwise. Equal to ``actor.apply(variables, z, method="head")``
+    (tested)."""
     import jax
 
-    p = jax.tree.map(lambda a: np.asarray(a, np.float64), dict(variables["params"]))
-    w_in = p["hidden_layer"]["kernel"].sum(axis=0)  # (repeat, n, hidden) -> (n_qubits, hidden)
-    b_in = p["hidden_layer"]["bias"]
-    w_out, b_out = p["output_layer"]["kernel"], p["output_layer"]["bias"]
-    scale = p["observable_weights"] if ansatz.observable_weights else 1.0
+    a = jax.tree.map(lambda v: np.asarray(v, np.float64),
+                     actor.apply(variables, method="head_arrays"))
+    w_in = a["hidden_kernel"].sum(axis=0)  # (repeat, n, hidden) -> (n_qubits, hidden)
+    b_in, w_out, b_out, scale = (a["hidden_bias"], a["out_kernel"], a["out_bias"],
+                                 a["observable_weights"])
 
     def head(z) -> np.ndarray:
         return np.maximum((np.atleast_1d(z) * scale) @ w_in + b_in, 0.0) @ w_out + b_out
@@ -132,24 +133,25 @@ def circuit_head(ansatz, variables) -> Callable[[Any], np.ndarray]:
     return head
 
 
-def circuit_inputs(ansatz, variables) -> Callable[[np.ndarray], np.ndarray]:
+def circuit_inputs(ansatz, pqc: dict) -> Callable[[np.ndarray], np.ndarray]:
     """The feature map of a ``CircuitActor`` in numpy: ``state (4,) -> (n_inputs,)`` (the
     reduced state ``(ẋ, φ, φ̇)`` at the ansatz's ``features``, then ``arctan`` or times the
-    trained input scaling)."""
+    trained input scaling, ``pqc["input_scaling"]`` of the module's ``pqc_parameters``)."""
     index = np.asarray(ansatz.features, dtype=int) + 1  # the reduced state drops x
     if ansatz.feature_map == "arctan":
         return lambda state: np.arctan(state[index])
-    scale = np.asarray(variables["params"]["input_scaling"], np.float64)
+    scale = np.asarray(pqc["input_scaling"], np.float64)
     return lambda state: state[index] * scale
 
 
-def circuit_policy(ansatz, variables, source: dict) -> HybridPolicy:
-    """A ``CircuitActor`` on ``ansatz`` (:class:`qjax.models.ansatz.Ansatz`) with
-    ``variables`` as a :class:`HybridPolicy`: its circuit, weights, feature map and head."""
-    return HybridPolicy(head=circuit_head(ansatz, variables), source=source,
-                        circuit=ansatz.circuit, ansatz=ansatz.name,
-                        weights=np.asarray(variables["params"]["weights"], np.float64),
-                        inputs=circuit_inputs(ansatz, variables))
+def circuit_policy(actor, variables, source: dict) -> HybridPolicy:
+    """A ``CircuitActor`` module with ``variables`` as a :class:`HybridPolicy`: its circuit,
+    weights and feature map (from ``pqc_parameters``) and head (:func:`circuit_head`)."""
+    pqc = actor.apply(variables, method="pqc_parameters")
+    return HybridPolicy(head=circuit_head(actor, variables), source=source,
+                        circuit=actor.ansatz.circuit, ansatz=actor.ansatz.name,
+                        weights=np.asarray(pqc["weights"], np.float64),
+                        inputs=circuit_inputs(actor.ansatz, pqc))
 
 
 def policy_theta(actor, variables) -> float:
@@ -175,7 +177,7 @@ def load_policy(checkpoint_dir, seed: int = 0) -> HybridPolicy:
               "train_frequency_hz": ck.config.frequency_hz,
               "solved_episode": ck.solved_episode}
     if isinstance(actor, CircuitActor):
-        return circuit_policy(actor.ansatz, ck.actor_params,
+        return circuit_policy(actor, ck.actor_params,
                               {**source, "ansatz": actor.ansatz.name})
     if not isinstance(actor, HybridActor):
         raise ValueError(  # noqa: TRY004 - a wrong checkpoint is a bad value

@@ -316,6 +316,20 @@ class _CircuitBase(nn.Module):
         h = nn.relu(self.hidden_layer(self._read(z)))
         return self.output_layer(h)
 
+    def head_arrays(self) -> dict[str, jax.Array]:
+        """The classical head as arrays, ``model.apply(variables, method="head_arrays")``:
+        ``head(z) = relu((z * observable_weights) @ hidden_kernel.sum(0) + hidden_bias)
+        @ out_kernel + out_bias`` for ``z (n_qubits,)`` (``hidden_kernel (repeat, n_qubits,
+        hidden)``; ``observable_weights`` is ones where the ansatz has none), for a
+        host-side evaluation of the head."""
+        hidden = self.hidden_layer.variables["params"]
+        out = self.output_layer.variables["params"]
+        n = self.ansatz.circuit.n_qubits
+        obs_w = self.observable_weights if self.ansatz.observable_weights else jnp.ones(n)
+        return {"hidden_kernel": hidden["kernel"], "hidden_bias": hidden["bias"],
+                "out_kernel": out["kernel"], "out_bias": out["bias"],
+                "observable_weights": obs_w}
+
 
 class CircuitActor(_CircuitBase):
     """Actor on any :class:`~qjax.models.ansatz.Ansatz`: ``__call__(obs (..., 4), key=None)

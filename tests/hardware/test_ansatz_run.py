@@ -43,7 +43,7 @@ def test_numpy_circuit_policy_is_the_flax_actor(name):
     """Feature map, circuit weights and head in numpy: head(Circuit.expval(inputs(obs), w))
     equals actor.apply(variables, obs) (float32)."""
     actor, variables, ansatz = _agent(name)
-    pol = circuit_policy(ansatz, variables, {})
+    pol = circuit_policy(actor, variables, {})
     rng = np.random.default_rng(0)
     for _ in range(25):
         obs = rng.normal(0, [1.0, 1.5, 0.2, 1.5])
@@ -62,7 +62,7 @@ def test_exact_readout_episode_takes_the_flax_actors_actions():
     """reupload, noiseless emulator, the exact P(1) of the played pulse as the readout: every
     action of the hardware loop is the flax actor's greedy action at that state."""
     actor, variables, ansatz = _agent("reupload", seed=2)
-    pol = circuit_policy(ansatz, variables, {})
+    pol = circuit_policy(actor, variables, {})
     comp = StepCompiler(circuit=ansatz.circuit)
     be = make_backend("emulator", noise=None, seed=0)
     be.setup(comp.program(shots=1))
@@ -103,8 +103,8 @@ def test_exact_readout_episode_takes_the_flax_actors_actions():
 
 
 def test_a_reupload_step_dispatches_no_jax():
-    _, variables, ansatz = _agent("reupload")
-    pol = circuit_policy(ansatz, variables, {})
+    actor, variables, ansatz = _agent("reupload")
+    pol = circuit_policy(actor, variables, {})
     comp = StepCompiler(circuit=ansatz.circuit)
     be = make_backend("emulator", noise="vtt_q5", seed=0)
     be.setup(comp.program(shots=64))
