@@ -49,6 +49,18 @@ def number(name: str, **limits):
     return arg(validate.parse_float, name, **limits)
 
 
+def ansatz(text: str) -> str:
+    """An ``--ansatz`` value: a preset name or ``NAME:N`` for N qubits
+    (:func:`qjax.models.ansatz.parse_spec` checks it)."""
+    from qjax.models.ansatz import parse_spec
+
+    try:
+        parse_spec(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
 def _parse_seeds(text: str, name: str) -> list[int]:
     text = str(text).strip()
     if "," in text:

@@ -252,8 +252,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--overwrite", action="store_true",
                    help="discard the checkpoints of a run already in --out and start over")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.add_argument("--ansatz", choices=ANSATZ_NAMES, default="paper",
-                   help="circuit of the hybrid models (qjax.models.ansatz; default: %(default)s)")
+    p.add_argument("--ansatz", type=_cli.ansatz, default="paper",
+                   help="circuit of the hybrid models: paper (default), "
+                        f"{', '.join(ANSATZ_NAMES[1:])}, or NAME:N for N qubits "
+                        "(qjax.models.ansatz)")
     p.add_argument("--tune", action="store_true",
                    help="run the hyperparameter procedure instead (writes tuning.json; takes "
                         "only --frequency, --chunk, --out, --no-progress)")

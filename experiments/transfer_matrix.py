@@ -367,21 +367,11 @@ def summary_markdown(data: dict, training: dict, figures: list[str], durations=N
     return "\n".join(out)
 
 
-def _ansatz(text: str) -> str:
-    from qjax.models.ansatz import parse_spec
-
-    try:
-        parse_spec(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-    return text
-
-
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m experiments.transfer_matrix",
                                 description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ansatz", type=_ansatz, default="paper",
+    p.add_argument("--ansatz", type=_cli.ansatz, default="paper",
                    help="the hybrid models' circuit: paper (default), reupload, hsiao, skolik, "
                         "or NAME:N for N qubits (qjax.models.ansatz)")
     p.add_argument("--recipe", choices=RECIPES, default="paper",

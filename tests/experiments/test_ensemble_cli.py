@@ -60,12 +60,19 @@ def test_different_run_in_out_refused_before_training(tiny_out, capsys):
     ["--episodes", "-1"], ["--shots", "0"], ["--shots", "-8"], ["--models", "dqn"],
     ["--frequency", "0"], ["--frequency", "nan"], ["--shots", "16777217"],
     ["--seeds", "4294967296,0"], ["--episodes", "2147483648"],
+    ["--ansatz", "nope"], ["--ansatz", "hsiao:9"], ["--ansatz", "reupload:2"],
 ])
 def test_bad_input(bad, capsys):
     with pytest.raises(SystemExit) as e:
         ensemble.parse_args(bad)
     assert e.value.code == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_ansatz_on_n_qubits_reaches_the_config():
+    args = ensemble.parse_args(["--ansatz", "skolik:4"])
+    actor, _ = ensemble.make_config("hybrid_exact", args).make_models()
+    assert actor.ansatz.circuit.n_qubits == 4
 
 
 def test_defaults_are_the_papers_setup():
