@@ -15,7 +15,8 @@ the last 100 episodes the agent played), ``sweep.json`` (the run's config, the p
 summary and the selection: lowest mean episodes-to-solve with unsolved agents counted at
 the episode cap, ties broken by the higher ``last100_mean_return``, and whether the chosen
 value sits on an edge of its grid axis), ``sweep.png`` (episodes-to-solve and solved
-fraction against each key) and the checkpoint directory ``checkpoints/`` (``--resume``
+fraction against each key), ``diagnostics.npz`` (per agent and episode: returns and the
+trainer's collapse diagnostics, see :func:`write_diagnostics`) and the checkpoint directory ``checkpoints/`` (``--resume``
 continues from it; ``--status`` reports, read-only, where a running or stopped sweep
 stands, with bounds on every point's mean episodes-to-solve, in ``sweep_status.json``).
 """
@@ -248,6 +249,7 @@ def main(argv=None) -> int:
     record = summarize(points, args.seeds, res.solved_episode, last100, args.episodes,
                        args.grid)
     write_outputs(args.out, args, points, res.solved_episode, last100, record, base, wall)
+    write_diagnostics(args.out / "diagnostics.npz", args.grid, points, args.seeds, res)
     best = record["best_summary"]
     print(f"[sweep {args.model}] {len(configs)} agents, {res.episodes_run} episodes, "
           f"{wall:.0f} s; best {record['best']} (mean episodes capped "
@@ -273,6 +275,24 @@ def write_outputs(out: Path, args, points, solved_episode, last100, record, base
                "wall_time_s": wall, **record}
     (out / "sweep.json").write_text(json.dumps(payload, indent=1))
     plot_sweep(out / "sweep.png", args.model, args.grid, record["points"], args.episodes)
+
+
+def write_diagnostics(path: Path, grid: dict, points, seeds, res) -> None:
+    """The per-agent, per-episode returns and collapse diagnostics
+    (:class:`qjax.agents.train.CollapseDiagnostics`; NaN after an agent's solve episode and
+    for episodes played before a resume) as one ``.npz`` of plain arrays: ``returns``,
+    ``entropy``, ``max_abs_logit``, ``theta``, ``head_norm`` ``(agents, episodes)``,
+    ``solved_episode`` and ``seed`` ``(agents,)`` and one ``(agents,)`` column per grid key
+    (agent order as ``sweep.csv``)."""
+    k = len(seeds)
+    cols = {key: np.asarray([p[key] for p in points for _ in range(k)], dtype=float)
+            for key in grid}
+    diag = res.diagnostics._asdict() if res.diagnostics is not None else {}
+    np.savez_compressed(path, returns=np.asarray(res.returns, np.float32),
+                        solved_episode=np.asarray(res.solved_episode, np.int64),
+                        seed=np.asarray([s for _ in points for s in seeds], np.int64),
+                        **{name: np.asarray(a, np.float32) for name, a in diag.items()},
+                        **{f"grid_{key}": v for key, v in cols.items()})
 
 
 def plot_sweep(path: Path, model: str, grid: dict, rows: list[dict], cap: int) -> None:
