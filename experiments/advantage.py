@@ -1,15 +1,30 @@
 """Render docs/advantage.md ("does the hybrid advantage hold?") from the runs' outputs.
 
-    python -m experiments.advantage            # reads runs/, writes docs/advantage.md
+    python -m experiments.advantage --runs RUNS --readme README.md
 
-Inputs (each optional; a missing one is reported as not run):
-``--default``: the paper-faithful ensemble's ``results.json`` (``python -m
-experiments.ensemble --seeds 50``); ``--tuning DIR/sweep.json`` per model (the fair tuning,
-``python -m experiments.sweep``); ``--tuned``: the tuned ensembles' ``results.json`` (one
-model each); ``--ppo``: ``python -m experiments.ppo``'s ``results.json`` (repeatable, one per
-learning rate). Every number in the page comes from these files; the figure
+Inputs (each optional; a missing one is reported as not run), by default in ``--runs``:
+
+* ``ensemble_default/results.json``: the paper-faithful ensemble (``python -m
+  experiments.ensemble --seeds 50 --out RUNS/ensemble_default``); ``--default``.
+* ``tune_M/sweep.json`` per model M: the fair tuning (``python -m experiments.sweep --model M
+  --seeds S --episodes 1500 --grid lr=... --out RUNS/tune_M``); ``--tuning``.
+* ``tuned_M/results.json``: the tuned ensembles (``python -m experiments.ensemble --seeds 50
+  --models M --actor-lr LR --critic-lr LR --out RUNS/tuned_M``); ``--tuned``.
+* ``ppo_tune_*/results.json``: the PPO tuning, one run per learning rate on the tuning seeds
+  (``python -m experiments.ppo --seeds S --lr LR --out RUNS/ppo_tune_LR``);
+  ``--ppo-tuning``.
+* ``ppo_study_*/results.json``: the PPO study runs, each network at its chosen learning
+  rate (``python -m experiments.ppo --networks N --lr LR --out RUNS/ppo_study_N``);
+  ``--ppo``.
+* ``faithful_diag_M/diagnostics.npz``: the collapse diagnostics of the paper-faithful
+  configuration (``python -m experiments.sweep --model M --seeds 50 --episodes 1500
+  --grid lr=LR --out RUNS/faithful_diag_M``, LR the paper-faithful one); ``--diagnostics``.
+* ``sweep_lr_hybrid_exact/sweep.json``: a sweep shown as the one-batch example; ``--sweep``.
+
+Every number in the page comes from these files. Figures written beside the page:
 ``advantage_tuning.png`` (episodes-to-solve and solved fraction against the learning rate
-for every model's tuning sweep) is written beside the page.
+for every model's tuning sweep), ``advantage_collapse.png`` (the collapse diagnostics of
+collapsed against solved seeds) and ``advantage_sweep.png`` (the example sweep's figure).
 """
 
 from __future__ import annotations
@@ -18,6 +33,7 @@ import argparse
 import json
 import shutil
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -54,12 +70,49 @@ def ensemble_summaries(results: dict | None) -> dict:
 
 
 def ppo_summaries(results: dict | None) -> dict:
+    """Per network in a PPO ``results.json``: solve summaries in episodes and env-steps,
+    solve episodes and env-steps, lr, the step budget and the mean last-100 return."""
     out = {}
     for n, v in (results or {}).get("networks", {}).items():
+        c = v["config"]
+        budget = (c["total_timesteps"] // (c["num_envs"] * c["num_steps"])) \
+            * c["num_envs"] * c["num_steps"]
         out[n] = {"summary": v["summary"]["episodes"], "steps": v["summary"]["env_steps"],
-                  "solved_episode": v["solved_episode"], "lr": v["config"]["lr"],
-                  "timesteps": v["config"]["total_timesteps"],
+                  "solved_episode": v["solved_episode"],
+                  "solved_env_steps": v["solved_env_steps"], "lr": c["lr"],
+                  "timesteps": c["total_timesteps"], "budget": budget,
+                  "seeds": list(results["seeds"]),
                   "last100": float(np.mean(v["last100_mean_return"]))}
+    return out
+
+
+def ppo_choice(runs: list[dict]) -> dict:
+    """The PPO learning rate per network from tuning runs (``ppo_summaries`` of each):
+    the lowest mean env-steps to solve with unsolved agents counted at the step budget
+    (ties: higher mean last-100 return). Returns network -> {"lr", "rows", "on_edge"}."""
+    by_net: dict = {}
+    for run in runs:
+        for n, v in run.items():
+            by_net.setdefault(n, []).append(v)
+    out = {}
+    for n, rows in by_net.items():
+        rows = sorted(rows, key=lambda v: v["lr"])
+        best = min(rows, key=lambda v: (v["steps"]["mean_capped"], -v["last100"]))
+        out[n] = {"lr": best["lr"], "rows": rows,
+                  "on_edge": len(rows) > 1 and best["lr"] in (rows[0]["lr"], rows[-1]["lr"])}
+    return out
+
+
+def ppo_final(ppo_s: list[dict], choice: dict) -> dict:
+    """Per network, its study run: the one at the tuned learning rate if the network was
+    tuned, else its only run (a network with several untuned runs is left out)."""
+    out = {}
+    for n in {n for s in ppo_s for n in s}:
+        runs = [s[n] for s in ppo_s if n in s]
+        if n in choice:
+            runs = [v for v in runs if v["lr"] == choice[n]["lr"]]
+        if len(runs) == 1:
+            out[n] = runs[0]
     return out
 
 
@@ -156,27 +209,31 @@ def _sweep_section(sweep: dict | None) -> list[str]:
 
 
 def render(default: dict | None, tuning: dict, tuned: dict, ppo: list,
-           sweep: dict | None = None) -> str:
+           sweep: dict | None = None, ppo_tuning: list | None = None,
+           collapse: list | None = None) -> str:
     """The page's markdown. ``default``/``tuned``: ensemble ``results.json`` contents (tuned:
-    model -> results); ``tuning``: model -> ``sweep.json``; ``ppo``: list of PPO
-    ``results.json`` contents."""
+    name -> results); ``tuning``: model -> ``sweep.json``; ``ppo``: the PPO study runs'
+    ``results.json`` contents; ``ppo_tuning``: the PPO tuning runs' (one per learning rate);
+    ``collapse``: :func:`collapse_groups` of the paper-faithful diagnostics."""
     faithful = ensemble_summaries(default)
     tuned_s, same = tuned_summaries(faithful, tuning, tuned)
-    ppo_s = _group_by_lr([ppo_summaries(p) for p in ppo])
+    choice = ppo_choice([ppo_summaries(p) for p in ppo_tuning or []])
+    final = ppo_final(_group_by_lr([ppo_summaries(p) for p in ppo]), choice)
     lines = ["# Does the hybrid advantage hold?", "",
              ("Generated by `python -m experiments.advantage` from the runs' outputs; "
              "episodes to solve are mean ± std (ddof=0) and median over solved agents."), ""]
     lines += _procedure_section(tuning)
     lines += ["## Episodes to solve, per model", ""]
-    lines += model_table(faithful, tuned_s, ppo_s)
+    lines += model_table(faithful, tuned_s, final)
     lines += ["", ("Paper-faithful: `python -m experiments.ensemble --seeds 50` as it stands "
               "(the paper's Algorithm 1, learning rates as `experiments.ensemble.TUNED`); "
               "fairly tuned: the same command with each model's learning rate from the "
               "procedure above (`--actor-lr LR --critic-lr LR`); PPO: `python -m "
-              "experiments.ppo` (the seeds it ran are in the column)."), "",
-              ("Solved: the first episode whose last 100 episodes all reached the maximum "
-              "return (500 at 50 Hz). The ensembles cap at 1500 episodes; PPO runs a fixed "
-              "number of env-steps and counts its episodes in the order they end."), ""]
+              "experiments.ppo` at each network's learning rate from its PPO tuning (below)."),
+              "", ("Solved: the first episode whose last 100 episodes all reached the maximum "
+                   "return (500 at 50 Hz). The ensembles cap at 1500 episodes; PPO runs a "
+                   "fixed number of env-steps and counts its episodes in the order they "
+                   "end."), ""]
     if same:
         lines += ["Tuned column equal to the paper-faithful run (the tuning chose the learning "
                   "rate it already uses; same config and seeds, so the same run): "
@@ -185,16 +242,18 @@ def render(default: dict | None, tuning: dict, tuned: dict, ppo: list,
     if borrowed:
         lines += ["Tuned column without a sweep of its own (learning rate borrowed, not tuned): "
                   + ", ".join(f"{m} (lr {tuned_s[m]['lr']:g})" for m in borrowed) + ".", ""]
-    lines += _ratio_section(faithful, tuned_s, ppo_s)
-    lines += _ppo_section(ppo_s)
+    lines += _ratio_section(faithful, tuned_s, final)
+    lines += _ppo_section(choice, final)
+    lines += _collapse_section(collapse or [])
     lines += _sweep_section(sweep)
-    lines += _answer(faithful, tuned_s, ppo_s)
+    lines += _answer(faithful, tuned_s, final)
     return "\n".join(lines) + "\n"
 
 
-def model_table(faithful: dict, tuned_s: dict, ppo_s: list) -> list[str]:
-    """The per-model table: paper / paper-faithful / fairly tuned / PPO (markdown lines)."""
-    lines = ["| model | paper | ours, paper-faithful | ours, fairly tuned | PPO |",
+def model_table(faithful: dict, tuned_s: dict, final: dict) -> list[str]:
+    """The per-model table: paper / paper-faithful / fairly tuned / PPO (markdown lines;
+    ``final``: network -> its PPO study run, :func:`ppo_final`)."""
+    lines = ["| model | paper | ours, paper-faithful | ours, fairly tuned | PPO (episodes) |",
              "|---|---|---|---|---|"]
     for m in MODELS:
         p = PAPER[m]
@@ -203,8 +262,8 @@ def model_table(faithful: dict, tuned_s: dict, ppo_s: list) -> list[str]:
             else "not run"
         t = _fmt(tuned_s[m]["summary"]) + f" (lr {tuned_s[m]['lr']:g})" if m in tuned_s \
             else "not run"
-        pp = "; ".join(f"{_fmt(s[m]['summary'])} (lr {s[m]['lr']:g}, "
-                       f"{s[m]['summary']['n']} seeds)" for s in ppo_s if m in s) or "not run"
+        pp = (f"{_fmt(final[m]['summary'])} (lr {final[m]['lr']:g})" if m in final
+              else "not run")
         lines.append(f"| {m} | {paper} | {f} | {t} | {pp} |")
     return lines
 
@@ -213,11 +272,11 @@ def _procedure_section(tuning: dict) -> list[str]:
     out = ["## The fair tuning", "",
            ("One procedure for every model: the paper's actor-critic at the study's own budget "
            "(1500 episodes), one `python -m experiments.sweep` call per model over the same "
-           "learning-rate grid (actor and critic tied, `--grid lr=...`), on tuning seeds "
-           "disjoint from the study's 0–49; the choice is the grid point with the lowest mean "
-           "episodes-to-solve with unsolved agents counted at 1500 (ties: higher mean return "
-           "of the last 100 episodes); a choice on an edge of the grid means the grid must be "
-           "extended."), ""]
+           "learning-rate grid (actor and critic tied, `--grid lr=...`), on the same tuning "
+           "seeds, disjoint from the study's 0–49; the choice is the grid point with the "
+           "lowest mean episodes-to-solve with unsolved agents counted at 1500 (ties: higher "
+           "mean return of the last 100 episodes); a choice on an edge of the grid means the "
+           "grid must be extended."), ""]
     if not tuning:
         return out + ["No tuning sweep was run.", ""]
     out += ["| model | seeds | lr | solved | mean episodes (unsolved at cap) | chosen |",
@@ -247,27 +306,66 @@ def _procedure_section(tuning: dict) -> list[str]:
     return out
 
 
-def _ratio_section(faithful, tuned_s, ppo_s) -> list[str]:
+def _ppo_ratios(final: dict) -> dict:
+    """PPO hybrid / classical bootstrap ratios: in episodes and env-steps over solved agents,
+    and in env-steps with unsolved agents at the step budget."""
+    out = {}
+    if "classical" not in final:
+        return out
+    c = final["classical"]
+    for h in HYBRIDS:
+        if h not in final:
+            continue
+        v, row = final[h], {}
+        for key, name in (("solved_episode", "episodes"), ("solved_env_steps", "steps")):
+            a, b = np.asarray(v[key]), np.asarray(c[key])
+            if (a >= 0).any() and (b >= 0).any():
+                row[name] = bootstrap_ratio_ci(a[a >= 0], b[b >= 0], seed=0)
+        a, b = np.asarray(v["solved_env_steps"]), np.asarray(c["solved_env_steps"])
+        row["steps_capped"] = bootstrap_ratio_ci(np.where(a >= 0, a, v["budget"]),
+                                                 np.where(b >= 0, b, c["budget"]), seed=0)
+        out[h] = row
+    return out
+
+
+def _ratio_section(faithful, tuned_s, final) -> list[str]:
     out = ["## Hybrid / classical ratio of mean episodes to solve", "",
            ("Percentile bootstrap, 10 000 resamples of each model's agents "
            "(`qjax.agents.ppo_stats.bootstrap_ratio_ci`); below 1 = the hybrid solves in "
            "fewer episodes."), "",
            ("| configuration | hybrid | ratio over solved agents [95 % CI] | "
            "ratio with unsolved at the cap [95 % CI] |"), "|---|---|---|---|"]
-    configs = [("paper-faithful", faithful), ("fairly tuned", tuned_s)]
-    configs += [(f"PPO lr {next(iter(s.values()))['lr']:g}", s) for s in ppo_s if s]
-    for name, runs in configs:
+    for name, runs in (("paper-faithful", faithful), ("fairly tuned", tuned_s)):
         cis = ratio_cis({m: {"solved_episode": v["solved_episode"], "cap": v.get("cap")}
                          for m, v in runs.items()})
         for h, r in cis.items():
             out.append(f"| {name} | {h} | {_ci(r.get('solved'))} | {_ci(r.get('capped'))} |")
+    ppo_r = _ppo_ratios(final)
+    if ppo_r:
+        out += ["", ("PPO (each network at its tuned learning rate; PPO has no episode cap, so "
+                "the capped ratio is in env-steps with unsolved agents at the step budget):"),
+                "", ("| hybrid | episodes, solved agents [95 % CI] | env-steps, solved agents "
+                     "[95 % CI] | env-steps, unsolved at the budget [95 % CI] |"),
+                "|---|---|---|---|"]
+        for h, r in ppo_r.items():
+            out.append(f"| {h} | {_ci(r.get('episodes'))} | {_ci(r.get('steps'))} | "
+                       f"{_ci(r.get('steps_capped'))} |")
     return out + [""]
 
 
-def _ppo_section(ppo_s) -> list[str]:
-    if not ppo_s:
+def _steps(st: dict) -> str:
+    return (f"{st['mean']:.0f} ± {st['std']:.0f} (median {st['median']:g})"
+            if st["n_solved"] else "—")
+
+
+def _seed_range(seeds) -> str:
+    return f"{len(seeds)} ({min(seeds)}–{max(seeds)})"
+
+
+def _ppo_section(choice: dict, final: dict) -> list[str]:
+    if not choice and not final:
         return []
-    out = ["## PPO in env-steps", "",
+    out = ["## PPO", "",
            ("PureJaxRL's CartPole-v1 PPO settings (4 environments × 128 steps per update, "
            "4 epochs × 4 minibatches, GAE λ 0.95, clip 0.2, entropy 0.01, grad-norm 0.5, "
            "annealed Adam); `purejaxrl` is PureJaxRL's own 64-64 tanh network, the check of "
@@ -276,22 +374,42 @@ def _ppo_section(ppo_s) -> list[str]:
            "(the paper's) under one optimizer; a truncated episode (the 10 s cap) bootstraps "
            "from the value of its final state instead of counting as a termination; "
            "`hybrid_ps` draws fresh shots for every forward pass, so the old and new "
-           "policy probabilities of the ratio are independent estimates. The learning rate "
-           "is PureJaxRL's 2.5·10^-4 unless the row says otherwise; the hybrids' other "
-           "rates were run on the same seeds, not tuned on separate ones."), "",
-           ("| network | lr | env-steps | seeds | solved | env-steps to solve | "
-           "mean return, last 100 episodes |"), "|---|---|---|---|---|---|---|"]
-    for s in ppo_s:
-        for n, v in s.items():
-            st = v["steps"]
-            steps = (f"{st['mean']:.0f} ± {st['std']:.0f} (median {st['median']:g})"
-                     if st["n_solved"] else "—")
-            out.append(f"| {n} | {v['lr']:g} | {v['timesteps']} | {st['n']} | "
-                       f"{st['n_solved']}/{st['n']} | {steps} | {v['last100']:.1f} |")
+           "policy probabilities of the ratio are independent estimates."), ""]
+    if choice:
+        out += [("The learning rate of each network by the tuning procedure above, on the "
+                 "tuning seeds, with PPO's own budget (its env-steps; unsolved agents counted "
+                 "at the budget): the lowest mean env-steps to solve (ties: higher mean "
+                 "last-100 return)."), "",
+                ("| network | seeds | lr | solved | env-steps to solve | mean env-steps "
+                 "(unsolved at budget) | chosen |"), "|---|---|---|---|---|---|---|"]
+        for n, ch in choice.items():
+            for v in ch["rows"]:
+                st = v["steps"]
+                out.append(f"| {n} | {_seed_range(v['seeds'])} | {v['lr']:g} | "
+                           f"{st['n_solved']}/{st['n']} | {_steps(st)} | "
+                           f"{st['mean_capped']:.0f} | "
+                           f"{'**chosen**' if v['lr'] == ch['lr'] else ''} |")
+        edges = [n for n, ch in choice.items() if ch["on_edge"]]
+        out += ["", "PPO choices on an edge of their grid: "
+                + (", ".join(edges) if edges else "none") + ".", ""]
+    if final:
+        out += ["The study runs:", "",
+                ("| network | lr | env-steps | seeds | solved | episodes to solve | "
+                 "env-steps to solve | mean return, last 100 episodes |"),
+                "|---|---|---|---|---|---|---|---|"]
+        for n, v in final.items():
+            out.append(f"| {n} | {v['lr']:g} | {v['timesteps']} | "
+                       f"{_seed_range(v['seeds'])} | {v['steps']['n_solved']}/"
+                       f"{v['steps']['n']} | {_fmt(v['summary'])} | {_steps(v['steps'])} | "
+                       f"{v['last100']:.1f} |")
+        untuned = [n for n in final if n not in choice]
+        if untuned:
+            out += ["", "Study runs without a PPO tuning of their own: "
+                    + ", ".join(f"{n} (lr {final[n]['lr']:g})" for n in untuned) + "."]
     return out + [""]
 
 
-def _answer(faithful, tuned_s, ppo_s) -> list[str]:
+def _answer(faithful, tuned_s, final) -> list[str]:
     out = ["## Answer", ""]
     for name, runs in (("Paper-faithful", faithful), ("Fairly tuned", tuned_s)):
         cis = ratio_cis({m: {"solved_episode": v["solved_episode"], "cap": v.get("cap")}
@@ -305,35 +423,15 @@ def _answer(faithful, tuned_s, ppo_s) -> list[str]:
                        f"{_ci(r.get('capped'))}.")
         if not cis:
             out.append(f"* {name}: not run for both a hybrid and the classical model.")
-    best = {}  # per network, its PPO run with most solved agents (then the lower mean)
-    for s in ppo_s:
-        for n, v in s.items():
-            key = (-v["summary"]["n_solved"], v["summary"]["mean"])
-            if n not in best or key < (-best[n]["summary"]["n_solved"],
-                                       best[n]["summary"]["mean"]):
-                best[n] = v
-    if "classical" in best:
-        c = best["classical"]
-        for h in HYBRIDS:
-            if h not in best:
-                continue
-            v = best[h]
-            se_h, se_c = np.asarray(v["solved_episode"]), np.asarray(c["solved_episode"])
-            r = (bootstrap_ratio_ci(se_h[se_h >= 0], se_c[se_c >= 0])
-                 if (se_h >= 0).any() and (se_c >= 0).any() else None)
-            out.append(f"* PPO, {h} (lr {v['lr']:g}) vs classical (lr {c['lr']:g}), each at "
-                       "the learning rate with the most solved agents among those run: solved "
-                       f"{v['summary']['n_solved']}/{v['summary']['n']} vs "
-                       f"{c['summary']['n_solved']}/{c['summary']['n']}; over solved agents "
-                       f"the hybrid is {_verdict(r)}, ratio {_ci(r)}.")
-    for s in ppo_s:
-        if not s:
-            continue
-        lr = next(iter(s.values()))["lr"]
-        parts = [f"{n} {v['summary']['n_solved']}/{v['summary']['n']} solved"
-                 + (f" (median {v['summary']['median']:g} episodes)"
-                    if v["summary"]["n_solved"] else "") for n, v in s.items()]
-        out.append(f"* PPO at lr {lr:g}: " + ", ".join(parts) + ".")
+    for h, r in _ppo_ratios(final).items():
+        v, c = final[h]["steps"], final["classical"]["steps"]
+        out.append(f"* PPO, {h} (lr {final[h]['lr']:g}) vs classical (lr "
+                   f"{final['classical']['lr']:g}): solved {v['n_solved']}/{v['n']} vs "
+                   f"{c['n_solved']}/{c['n']}; in env-steps over solved agents the hybrid is "
+                   f"{_verdict(r.get('steps'))}, ratio {_ci(r.get('steps'))}; in episodes "
+                   f"{_verdict(r.get('episodes'))}, ratio {_ci(r.get('episodes'))}; in "
+                   f"env-steps with unsolved agents at the budget "
+                   f"{_verdict(r.get('steps_capped'))}, ratio {_ci(r.get('steps_capped'))}.")
     return out
 
 
@@ -341,16 +439,19 @@ README_BEGIN = "<!-- advantage table: generated by python -m experiments.advanta
 README_END = "<!-- end of the advantage table -->"
 
 
-def readme_section(default: dict | None, tuning: dict, tuned: dict, ppo: list) -> str:
+def readme_section(default: dict | None, tuning: dict, tuned: dict, ppo: list,
+                   ppo_tuning: list | None = None) -> str:
     """The README's "does the advantage hold?" block (between its two markers)."""
-    tuned_s, _ = tuned_summaries(ensemble_summaries(default), tuning, tuned)
+    faithful = ensemble_summaries(default)
+    tuned_s, _ = tuned_summaries(faithful, tuning, tuned)
+    choice = ppo_choice([ppo_summaries(p) for p in ppo_tuning or []])
+    final = ppo_final(_group_by_lr([ppo_summaries(p) for p in ppo]), choice)
     lines = [README_BEGIN, ""]
-    lines += model_table(ensemble_summaries(default), tuned_s,
-                         _group_by_lr([ppo_summaries(p) for p in ppo]))
+    lines += model_table(faithful, tuned_s, final)
     lines += ["", ("Episodes to solve over solved agents (solved/seeds: mean ± std, median). "
-              "Procedure, bootstrap ratios and the answer: [docs/advantage.md]"
-              "(docs/advantage.md)."), "", "![learning-rate sweep](docs/advantage_tuning.png)",
-              "", README_END]
+              "Procedure, bootstrap ratios, PPO in env-steps, why seeds collapse and the "
+              "answer: [docs/advantage.md](docs/advantage.md)."), "",
+              "![learning-rate sweep](docs/advantage_tuning.png)", "", README_END]
     return "\n".join(lines)
 
 
@@ -400,23 +501,190 @@ def plot_tuning(path: Path, tuning: dict) -> None:
     plt.close(fig)
 
 
+# ------------------------------------------------------------------ collapse diagnostics
+
+#: Episodes of the collapse statistics: before the earliest possible solve (the 100-episode
+#: window), so every agent of both groups is still training in all of them.
+COLLAPSE_WINDOW = (51, 100)
+_DIAG = ("entropy", "max_abs_logit", "theta_step", "head_step")
+
+
+def parameter_steps(theta: np.ndarray, head_norm: np.ndarray) -> dict:
+    """Per agent and episode, how far the episode's update moved the actor: ``theta_step``
+    ``|θ_{e+1} - θ_e|`` (the difference wrapped to ``(-π, π]``) and ``head_step``
+    ``|‖head‖_{e+1} - ‖head‖_e|`` (``(agents, episodes - 1)``; NaN where either is)."""
+    d = np.diff(np.asarray(theta, np.float64), axis=1)
+    return {"theta_step": np.abs(np.angle(np.exp(1j * d))),
+            "head_step": np.abs(np.diff(np.asarray(head_norm, np.float64), axis=1))}
+
+
+def collapse_groups(diag: dict, model: str) -> list[dict]:
+    """Per learning rate of a sweep's ``diagnostics.npz`` (as a dict of arrays) that has
+    solved and unsolved agents: the per-agent series of the collapse diagnostics
+    (:data:`_DIAG`) and the returns, with the agents' solve episodes."""
+    steps = parameter_steps(diag["theta"], diag["head_norm"])
+    series = {"returns": diag["returns"], "entropy": diag["entropy"],
+              "max_abs_logit": diag["max_abs_logit"], **steps}
+    out = []
+    for lr in np.unique(diag["grid_lr"]):
+        m = diag["grid_lr"] == lr
+        se = diag["solved_episode"][m]
+        if (se >= 0).any() and (se < 0).any():
+            out.append({"model": model, "lr": float(lr), "solved_episode": se,
+                        "seed": diag["seed"][m],
+                        **{k: np.asarray(v, np.float64)[m] for k, v in series.items()}})
+    return out
+
+
+def collapse_stats(group: dict, window=COLLAPSE_WINDOW) -> dict:
+    """Solved against unsolved agents of one group: per quantity, the median over agents of
+    each agent's median over the episodes ``window`` (1-based, inclusive), and the fraction
+    of unsolved agents whose policy is deterministic at the end (mean entropy of their last
+    100 episodes below 0.01 nats) and whose parameters stopped (median θ and head step of
+    their last 100 episodes below 1e-4)."""
+    with warnings.catch_warnings():  # a run shorter than the window: NaN, not a warning
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _collapse_stats(group, window)
+
+
+def _collapse_stats(group: dict, window) -> dict:
+    a, b = window
+    solved = group["solved_episode"] >= 0
+    out = {"n_solved": int(solved.sum()), "n_unsolved": int((~solved).sum())}
+    for k in ("returns", *_DIAG):
+        per_agent = np.nanmedian(group[k][:, a - 1:b], axis=1)
+        out[k] = {"solved": float(np.nanmedian(per_agent[solved])),
+                  "unsolved": float(np.nanmedian(per_agent[~solved]))}
+    last = {k: group[k][~solved, -100:] for k in ("entropy", "theta_step", "head_step")}
+    out["unsolved_deterministic"] = float((np.nanmean(last["entropy"], 1) < 0.01).mean())
+    stopped = np.nanmedian(last["head_step"], 1) < 1e-4
+    if np.isfinite(last["theta_step"]).any():
+        stopped &= np.nanmedian(last["theta_step"], 1) < 1e-4
+    out["unsolved_stopped"] = float(stopped.mean())
+    return out
+
+
+def _collapse_section(groups: list[dict]) -> list[str]:
+    if not groups:
+        return []
+    a, b = COLLAPSE_WINDOW
+    out = ["## Why seeds collapse", "",
+           ("The trainer's per-episode diagnostics (`qjax.agents.state.EpisodeMetrics`) of "
+           "the paper-faithful configuration, seeds 0–49 (`python -m experiments.sweep "
+           "--model M --seeds 50 --episodes 1500 --grid lr=LR`, which writes them to "
+           "`diagnostics.npz`); collapsed = unsolved at the cap. θ step and head step: how "
+           "far one episode's update moved the actor's PQC angle and the norm of its dense "
+           f"head. Medians over agents of each agent's median over episodes {a}–{b} (no "
+           "agent can solve before episode 100, so both groups are complete):"), "",
+           "| model | lr | agents (solved / collapsed) | return | entropy (nats) | "
+           "max \|logit\| | θ step | head step | collapsed: deterministic / stopped at the end |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for g in groups:
+        s = collapse_stats(g)
+
+        def pair(k, fmt="{:.3g}"):
+            return f"{fmt.format(s[k]['solved'])} / {fmt.format(s[k]['unsolved'])}"
+
+        out.append(f"| {g['model']} | {g['lr']:g} | {s['n_solved']} / {s['n_unsolved']} | "
+                   f"{pair('returns', '{:.0f}')} | {pair('entropy')} | "
+                   f"{pair('max_abs_logit')} | {pair('theta_step')} | {pair('head_step')} | "
+                   f"{s['unsolved_deterministic']:.0%} / {s['unsolved_stopped']:.0%} |")
+    return out + ["", ("Each cell: solved / collapsed. Deterministic: mean entropy of the last "
+                  "100 episodes below 0.01 nats; stopped: median θ step and head step of "
+                  "the last 100 episodes below 1e-4."), "",
+                  "![collapse diagnostics](advantage_collapse.png)", ""]
+
+
+def plot_collapse(path: Path, groups: list[dict], episodes: int = 300) -> None:
+    """One row per group, one column per diagnostic: the solved agents' median and 10–90 %
+    band against the episode (an agent leaves them at its solve episode), every collapsed
+    agent as a thin line; log axes floored at 1e-6."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    titles = {"entropy": "policy entropy (nats)", "max_abs_logit": "max |logit| in episode",
+              "theta_step": "|Δθ| per update (rad)", "head_step": "|Δ‖head‖| per update",
+              "returns": "return"}
+    cols = ("returns", *_DIAG)
+    fig, axes = plt.subplots(len(groups), len(cols), figsize=(3.2 * len(cols),
+                                                              2.6 * len(groups)),
+                             squeeze=False, sharex=True)
+    for r, g in enumerate(groups):
+        solved = g["solved_episode"] >= 0
+        for c, k in enumerate(cols):
+            ax = axes[r, c]
+            y = g[k][:, :episodes]
+            x = np.arange(1, y.shape[1] + 1)
+            with warnings.catch_warnings():  # episodes after every solved agent stopped
+                warnings.simplefilter("ignore", RuntimeWarning)
+                lo, med, hi = np.nanpercentile(y[solved], [10, 50, 90], axis=0)
+            ax.fill_between(x, lo, hi, color="tab:blue", alpha=0.25, lw=0)
+            ax.plot(x, med, color="tab:blue", lw=1.5,
+                    label=f"solved ({solved.sum()}): median, 10–90 %")
+            for i, row in enumerate(y[~solved]):
+                ax.plot(x, row, color="tab:red", lw=0.6, alpha=0.7,
+                        label=f"collapsed ({(~solved).sum()})" if i == 0 else None)
+            if k != "returns":  # a deterministic policy's entropy underflows: floor shown
+                ax.set_yscale("log")
+                ax.set_ylim(bottom=1e-6)
+            if r == 0:
+                ax.set_title(titles[k], fontsize=9)
+            if c == 0:
+                ax.set_ylabel(f"{g['model']}, lr {g['lr']:g}", fontsize=9)
+                ax.legend(fontsize=6, loc="center right")
+            if r == len(groups) - 1:
+                ax.set_xlabel("episode")
+    fig.suptitle("collapsed (unsolved at 1500 episodes) against solved seeds, "
+                 "paper-faithful configuration, seeds 0–49", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def load_diagnostics(path: Path) -> list[dict]:
+    """The collapse groups of one sweep directory's ``diagnostics.npz`` (model from its
+    ``sweep.json``); [] if either file is missing."""
+    sw = _load(Path(path).parent / "sweep.json")
+    if sw is None or not Path(path).is_file():
+        return []
+    with np.load(path, allow_pickle=False) as f:
+        diag = {k: f[k] for k in f.files}
+    return collapse_groups(diag, sw["model"])
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m experiments.advantage", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--default", type=Path, default=Path("runs/ensemble_default/results.json"))
-    p.add_argument("--tuning", type=Path, nargs="*",
-                   default=[Path(f"runs/tune_{m}/sweep.json") for m in MODELS])
-    p.add_argument("--tuned", type=Path, nargs="*",
-                   default=[Path(f"runs/tuned_{m}/results.json") for m in MODELS])
-    p.add_argument("--ppo", type=Path, nargs="*",
-                   default=sorted(Path("runs").glob("ppo*/results.json")))
-    p.add_argument("--sweep", type=Path,
-                   default=Path("runs/sweep_lr_hybrid_exact/sweep.json"),
+    p.add_argument("--runs", type=Path, default=Path("runs"),
+                   help="the runs' directory, laid out as the module docstring says "
+                        "(default runs); the other inputs default to paths in it")
+    p.add_argument("--default", type=Path, default=None)
+    p.add_argument("--tuning", type=Path, nargs="*", default=None)
+    p.add_argument("--tuned", type=Path, nargs="*", default=None)
+    p.add_argument("--ppo", type=Path, nargs="*", default=None)
+    p.add_argument("--ppo-tuning", type=Path, nargs="*", default=None)
+    p.add_argument("--diagnostics", type=Path, nargs="*", default=None)
+    p.add_argument("--sweep", type=Path, default=None,
                    help="a sweep.json to show as the one-batch sweep (its sweep.png is copied)")
     p.add_argument("--out", type=Path, default=Path("docs/advantage.md"))
     p.add_argument("--readme", type=Path, default=None,
                    help="also regenerate the advantage table of this README (its markers)")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    r = args.runs
+    defaults = {
+        "default": r / "ensemble_default" / "results.json",
+        "tuning": [r / f"tune_{m}" / "sweep.json" for m in MODELS],
+        "tuned": [r / f"tuned_{m}" / "results.json" for m in MODELS],
+        "ppo": sorted(r.glob("ppo_study_*/results.json")),
+        "ppo_tuning": sorted(r.glob("ppo_tune_*/results.json")),
+        "diagnostics": [r / f"faithful_diag_{m}" / "diagnostics.npz" for m in MODELS],
+        "sweep": r / "sweep_lr_hybrid_exact" / "sweep.json"}
+    for k, v in defaults.items():
+        if getattr(args, k) is None:
+            setattr(args, k, v)
+    return args
 
 
 def main(argv=None) -> int:
@@ -430,19 +698,23 @@ def main(argv=None) -> int:
             tuning[sw["model"]] = sw
     tuned = {str(p): r for p in args.tuned if (r := _load(p)) is not None}
     ppo = [r for p in args.ppo if (r := _load(p)) is not None]
+    ppo_tuning = [r for p in args.ppo_tuning if (r := _load(p)) is not None]
+    collapse = [g for p in args.diagnostics for g in load_diagnostics(p)]
     sweep = _load(args.sweep)
-    text = render(_load(args.default), tuning, tuned, ppo, sweep)
+    text = render(_load(args.default), tuning, tuned, ppo, sweep, ppo_tuning, collapse)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
     if sweep is not None:
         shutil.copyfile(args.sweep.parent / "sweep.png", args.out.parent / "advantage_sweep.png")
     if tuning:
         plot_tuning(args.out.parent / "advantage_tuning.png", tuning)
+    if collapse:
+        plot_collapse(args.out.parent / "advantage_collapse.png", collapse)
     print(f"wrote {args.out}")
     if args.readme is not None:
         try:
             text = replace_block(args.readme.read_text(), readme_section(
-                _load(args.default), tuning, tuned, ppo))
+                _load(args.default), tuning, tuned, ppo, ppo_tuning))
         except (OSError, ValueError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2

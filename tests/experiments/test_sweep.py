@@ -1,4 +1,5 @@
-"""The sweep CLI: grid parsing and refusals, one batch equal to separate runs, resume."""
+"""The sweep CLI: grid parsing and refusals, one batch equal to separate runs (results and
+collapse diagnostics), resume."""
 
 import argparse
 import csv
@@ -88,6 +89,19 @@ def test_outputs_match_separate_runs(tiny_out):
     assert int(row["solved_episode"]) == int(alone.solved_episode[0])
     assert float(row["last100_mean_return"]) == pytest.approx(
         float(np.mean(alone.returns[0])), abs=0.006)
+    # diagnostics.npz: agents in sweep.csv's order, the alone run's diagnostics for this one
+    with np.load(tiny_out / "diagnostics.npz", allow_pickle=False) as f:
+        d = {k: f[k] for k in f.files}
+    assert d["grid_lr"].tolist() == [float(r["lr"]) for r in rows]
+    assert d["grid_gamma"].tolist() == [float(r["gamma"]) for r in rows]
+    assert d["seed"].tolist() == [int(r["seed"]) for r in rows]
+    assert d["solved_episode"].tolist() == [int(r["solved_episode"]) for r in rows]
+    a = rows.index(row)
+    np.testing.assert_array_equal(d["returns"][a], alone.returns[0])
+    for name in ("entropy", "max_abs_logit", "theta", "head_norm"):
+        np.testing.assert_allclose(d[name][a], getattr(alone.diagnostics, name)[0],
+                                   rtol=1e-5, atol=1e-6, err_msg=name)
+    assert np.all((d["entropy"] >= 0) & (d["entropy"] <= np.log(2) + 1e-6))
     rec = json.loads((tiny_out / "sweep.json").read_text())
     assert len(rec["points"]) == 4 and set(rec["best"]) == {"lr", "gamma"}
     assert rec["best_summary"]["mean_capped"] == min(p["mean_capped"] for p in rec["points"])
