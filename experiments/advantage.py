@@ -521,7 +521,8 @@ def parameter_steps(theta: np.ndarray, head_norm: np.ndarray) -> dict:
 def collapse_groups(diag: dict, model: str) -> list[dict]:
     """Per learning rate of a sweep's ``diagnostics.npz`` (as a dict of arrays) that has
     solved and unsolved agents: the per-agent series of the collapse diagnostics
-    (:data:`_DIAG`) and the returns, with the agents' solve episodes."""
+    (:data:`_DIAG`) and the returns, with the agents' solve episodes, and the final head
+    (``final_logit_gap``, ``final_live_units``, ``head_z``) where the file has it."""
     steps = parameter_steps(diag["theta"], diag["head_norm"])
     series = {"returns": diag["returns"], "entropy": diag["entropy"],
               "max_abs_logit": diag["max_abs_logit"], **steps}
@@ -530,8 +531,12 @@ def collapse_groups(diag: dict, model: str) -> list[dict]:
         m = diag["grid_lr"] == lr
         se = diag["solved_episode"][m]
         if (se >= 0).any() and (se < 0).any():
+            head = {k: diag[k][m] for k in ("final_logit_gap", "final_live_units")
+                    if k in diag}
+            if "head_z" in diag:
+                head["head_z"] = diag["head_z"]
             out.append({"model": model, "lr": float(lr), "solved_episode": se,
-                        "seed": diag["seed"][m],
+                        "seed": diag["seed"][m], **head,
                         **{k: np.asarray(v, np.float64)[m] for k, v in series.items()}})
     return out
 
@@ -541,7 +546,9 @@ def collapse_stats(group: dict, window=COLLAPSE_WINDOW) -> dict:
     each agent's median over the episodes ``window`` (1-based, inclusive), and the fraction
     of unsolved agents whose policy is deterministic at the end (mean entropy of their last
     100 episodes below 0.01 nats) and whose parameters stopped (median θ and head step of
-    their last 100 episodes below 1e-4)."""
+    their last 100 episodes below 1e-4); with the final head, per group the fraction whose
+    final actor picks one action for every PQC output ``z`` in [-1, 1] (the logit gap has
+    one sign) and the median number of live hidden units."""
     with warnings.catch_warnings():  # a run shorter than the window: NaN, not a warning
         warnings.simplefilter("ignore", RuntimeWarning)
         return _collapse_stats(group, window)
@@ -561,6 +568,14 @@ def _collapse_stats(group: dict, window) -> dict:
     if np.isfinite(last["theta_step"]).any():
         stopped &= np.nanmedian(last["theta_step"], 1) < 1e-4
     out["unsolved_stopped"] = float(stopped.mean())
+    if "final_logit_gap" in group:
+        gap = group["final_logit_gap"]
+        one_action = (gap > 0).all(1) | (gap < 0).all(1)
+        live = group["final_live_units"]
+        out["one_action"] = {"solved": float(one_action[solved].mean()),
+                             "unsolved": float(one_action[~solved].mean())}
+        out["live_units"] = {"solved": float(np.median(live[solved])),
+                             "unsolved": float(np.median(live[~solved]))}
     return out
 
 
@@ -576,22 +591,32 @@ def _collapse_section(groups: list[dict]) -> list[str]:
            "far one episode's update moved the actor's PQC angle and the norm of its dense "
            f"head. Medians over agents of each agent's median over episodes {a}–{b} (no "
            "agent can solve before episode 100, so both groups are complete):"), "",
-           "| model | lr | agents (solved / collapsed) | return | entropy (nats) | "
-           "max \|logit\| | θ step | head step | collapsed: deterministic / stopped at the end |",
-           "|---|---|---|---|---|---|---|---|---|"]
+           ("| model | lr | agents (solved / collapsed) | return | entropy (nats) | "
+            "max \\|logit\\| | θ step | head step | final actor: one action for every z | "
+            "final live hidden units | collapsed: deterministic / stopped at the end |"),
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def pair(s, k, fmt="{:.3g}"):
+        if k not in s:
+            return "—"
+        return f"{fmt.format(s[k]['solved'])} / {fmt.format(s[k]['unsolved'])}"
+
     for g in groups:
         s = collapse_stats(g)
-
-        def pair(k, fmt="{:.3g}"):
-            return f"{fmt.format(s[k]['solved'])} / {fmt.format(s[k]['unsolved'])}"
-
         out.append(f"| {g['model']} | {g['lr']:g} | {s['n_solved']} / {s['n_unsolved']} | "
-                   f"{pair('returns', '{:.0f}')} | {pair('entropy')} | "
-                   f"{pair('max_abs_logit')} | {pair('theta_step')} | {pair('head_step')} | "
+                   f"{pair(s, 'returns', '{:.0f}')} | {pair(s, 'entropy')} | "
+                   f"{pair(s, 'max_abs_logit')} | {pair(s, 'theta_step')} | "
+                   f"{pair(s, 'head_step')} | {pair(s, 'one_action', '{:.0%}')} | "
+                   f"{pair(s, 'live_units', '{:g}')} | "
                    f"{s['unsolved_deterministic']:.0%} / {s['unsolved_stopped']:.0%} |")
-    return out + ["", ("Each cell: solved / collapsed. Deterministic: mean entropy of the last "
-                  "100 episodes below 0.01 nats; stopped: median θ step and head step of "
-                  "the last 100 episodes below 1e-4."), "",
+    return out + ["", ("Each cell: solved / collapsed. Final actor: the parameters at the solve "
+                  "episode or at the cap; one action for every z: its logit gap "
+                  "(action 1 minus action 0) has one sign over the PQC's whole output range "
+                  "z ∈ [-1, 1], so no state can change its choice (greedy); live hidden "
+                  "units: of the head's 32 ReLU units, those active for some z ∈ [-1, 1]. "
+                  "Deterministic: mean entropy of the last 100 episodes below 0.01 nats; "
+                  "stopped: median θ step and head step of the last 100 episodes below "
+                  "1e-4."), "",
                   "![collapse diagnostics](advantage_collapse.png)", ""]
 
 
@@ -608,9 +633,10 @@ def plot_collapse(path: Path, groups: list[dict], episodes: int = 300) -> None:
               "theta_step": "|Δθ| per update (rad)", "head_step": "|Δ‖head‖| per update",
               "returns": "return"}
     cols = ("returns", *_DIAG)
-    fig, axes = plt.subplots(len(groups), len(cols), figsize=(3.2 * len(cols),
-                                                              2.6 * len(groups)),
-                             squeeze=False, sharex=True)
+    gap = any("final_logit_gap" in g for g in groups)
+    fig, axes = plt.subplots(len(groups), len(cols) + gap,
+                             figsize=(3.2 * (len(cols) + gap), 2.6 * len(groups)),
+                             squeeze=False)
     for r, g in enumerate(groups):
         solved = g["solved_episode"] >= 0
         for c, k in enumerate(cols):
@@ -626,7 +652,7 @@ def plot_collapse(path: Path, groups: list[dict], episodes: int = 300) -> None:
             for i, row in enumerate(y[~solved]):
                 ax.plot(x, row, color="tab:red", lw=0.6, alpha=0.7,
                         label=f"collapsed ({(~solved).sum()})" if i == 0 else None)
-            if k != "returns":  # a deterministic policy's entropy underflows: floor shown
+            if k in ("entropy", "theta_step", "head_step"):  # underflows: floor shown
                 ax.set_yscale("log")
                 ax.set_ylim(bottom=1e-6)
             if r == 0:
@@ -636,6 +662,20 @@ def plot_collapse(path: Path, groups: list[dict], episodes: int = 300) -> None:
                 ax.legend(fontsize=6, loc="center right")
             if r == len(groups) - 1:
                 ax.set_xlabel("episode")
+        if gap and "final_logit_gap" in g:
+            ax = axes[r, len(cols)]
+            z, y = g["head_z"], g["final_logit_gap"]
+            lo, med, hi = np.percentile(y[solved], [10, 50, 90], axis=0)
+            ax.fill_between(z, lo, hi, color="tab:blue", alpha=0.25, lw=0)
+            ax.plot(z, med, color="tab:blue", lw=1.5)
+            for row in y[~solved]:
+                ax.plot(z, row, color="tab:red", lw=0.6, alpha=0.7)
+            ax.axhline(0, color="k", lw=0.5)
+            ax.set_yscale("symlog", linthresh=1.0)
+            if r == 0:
+                ax.set_title("final actor: logit gap (a=1 − a=0)", fontsize=9)
+            if r == len(groups) - 1:
+                ax.set_xlabel("PQC output z")
     fig.suptitle("collapsed (unsolved at 1500 episodes) against solved seeds, "
                  "paper-faithful configuration, seeds 0–49", fontsize=10)
     fig.tight_layout()

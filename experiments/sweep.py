@@ -249,7 +249,8 @@ def main(argv=None) -> int:
     record = summarize(points, args.seeds, res.solved_episode, last100, args.episodes,
                        args.grid)
     write_outputs(args.out, args, points, res.solved_episode, last100, record, base, wall)
-    write_diagnostics(args.out / "diagnostics.npz", args.grid, points, args.seeds, res)
+    write_diagnostics(args.out / "diagnostics.npz", args.grid, points, args.seeds, res,
+                      base)
     best = record["best_summary"]
     print(f"[sweep {args.model}] {len(configs)} agents, {res.episodes_run} episodes, "
           f"{wall:.0f} s; best {record['best']} (mean episodes capped "
@@ -277,13 +278,44 @@ def write_outputs(out: Path, args, points, solved_episode, last100, record, base
     plot_sweep(out / "sweep.png", args.model, args.grid, record["points"], args.episodes)
 
 
-def write_diagnostics(path: Path, grid: dict, points, seeds, res) -> None:
+#: PQC outputs ``z`` at which a hybrid actor's final head is evaluated (its whole range).
+HEAD_Z = np.linspace(-1.0, 1.0, 41)
+
+
+def final_head(config: TrainConfig, actor_params) -> dict:
+    """A paper-ansatz hybrid actor's final head over the PQC's whole output range, per agent
+    (``actor_params`` batched, agent axis leading): ``final_logit_gap`` ``(agents, z)``, the
+    logit of action 1 minus that of action 0 at each :data:`HEAD_Z`, and
+    ``final_live_units`` ``(agents,)``, the hidden ReLU units active for some ``z`` in
+    [-1, 1]. ``{}`` for the classical model and other circuits (no scalar head)."""
+    if config.model == "classical" or config.ansatz != "paper":
+        return {}
+    import jax
+
+    actor, _ = config.make_models()
+    z = np.asarray(HEAD_Z, np.float32)
+
+    def one(p):
+        logits = actor.apply(p, z, method="head")
+        h = actor.apply(p, method="head_arrays")
+        slope = h["hidden_kernel"].sum(0)  # a unit is live iff max(±slope + bias) > 0
+        live = (abs(slope) + h["hidden_bias"] > 0).sum()
+        return logits[:, 1] - logits[:, 0], live
+
+    gap, live = jax.vmap(one)(actor_params)
+    return {"final_logit_gap": np.asarray(gap, np.float32),
+            "final_live_units": np.asarray(live, np.int64), "head_z": z}
+
+
+def write_diagnostics(path: Path, grid: dict, points, seeds, res, config: TrainConfig) -> None:
     """The per-agent, per-episode returns and collapse diagnostics
     (:class:`qjax.agents.train.CollapseDiagnostics`; NaN after an agent's solve episode and
     for episodes played before a resume) as one ``.npz`` of plain arrays: ``returns``,
     ``entropy``, ``max_abs_logit``, ``theta``, ``head_norm`` ``(agents, episodes)``,
-    ``solved_episode`` and ``seed`` ``(agents,)`` and one ``(agents,)`` column per grid key
-    (agent order as ``sweep.csv``)."""
+    ``solved_episode`` and ``seed`` ``(agents,)``, one ``(agents,)`` column per grid key
+    (``grid_KEY``; agent order as ``sweep.csv``) and, for a hybrid, the final actor's head
+    (:func:`final_head`; a solved agent's final parameters are those of its solve episode).
+    """
     k = len(seeds)
     cols = {key: np.asarray([p[key] for p in points for _ in range(k)], dtype=float)
             for key in grid}
@@ -292,7 +324,8 @@ def write_diagnostics(path: Path, grid: dict, points, seeds, res) -> None:
                         solved_episode=np.asarray(res.solved_episode, np.int64),
                         seed=np.asarray([s for _ in points for s in seeds], np.int64),
                         **{name: np.asarray(a, np.float32) for name, a in diag.items()},
-                        **{f"grid_{key}": v for key, v in cols.items()})
+                        **{f"grid_{key}": v for key, v in cols.items()},
+                        **final_head(config, res.actor_params))
 
 
 def plot_sweep(path: Path, model: str, grid: dict, rows: list[dict], cap: int) -> None:

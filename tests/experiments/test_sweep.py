@@ -5,6 +5,7 @@ import argparse
 import csv
 import json
 
+import jax
 import numpy as np
 import pytest
 
@@ -102,6 +103,16 @@ def test_outputs_match_separate_runs(tiny_out):
         np.testing.assert_allclose(d[name][a], getattr(alone.diagnostics, name)[0],
                                    rtol=1e-5, atol=1e-6, err_msg=name)
     assert np.all((d["entropy"] >= 0) & (d["entropy"] <= np.log(2) + 1e-6))
+    # the final head: the alone agent's actor at every z, and its live units in NumPy
+    actor, _ = cfg.make_models()
+    p0 = jax.tree.map(lambda x: x[0], alone.actor_params)
+    logits = np.asarray(actor.apply(p0, np.asarray(d["head_z"], np.float32), method="head"))
+    np.testing.assert_allclose(d["final_logit_gap"][a], logits[:, 1] - logits[:, 0],
+                               rtol=1e-5, atol=1e-5)
+    h = {k: np.asarray(v, np.float64) for k, v in
+         actor.apply(p0, method="head_arrays").items()}
+    pre = d["head_z"][:, None] * h["hidden_kernel"].sum(0) + h["hidden_bias"]  # (z, units)
+    assert d["final_live_units"][a] == int((pre > 0).any(0).sum())
     rec = json.loads((tiny_out / "sweep.json").read_text())
     assert len(rec["points"]) == 4 and set(rec["best"]) == {"lr", "gamma"}
     assert rec["best_summary"]["mean_capped"] == min(p["mean_capped"] for p in rec["points"])
