@@ -40,6 +40,7 @@ import numpy as np
 
 from experiments.ensemble import PAPER
 from qjax.agents.ppo_stats import bootstrap_ratio_ci, solve_summary
+from qjax.env import CartPoleParams
 
 MODELS = ("classical", "hybrid_exact", "hybrid_ps")
 HYBRIDS = ("hybrid_exact", "hybrid_ps")
@@ -244,10 +245,53 @@ def render(default: dict | None, tuning: dict, tuned: dict, ppo: list,
                   + ", ".join(f"{m} (lr {tuned_s[m]['lr']:g})" for m in borrowed) + ".", ""]
     lines += _ratio_section(faithful, tuned_s, final)
     lines += _ppo_section(choice, final)
-    lines += _collapse_section(collapse or [])
+    lines += _collapse_section(collapse or [], default)
     lines += _sweep_section(sweep)
     lines += _answer(faithful, tuned_s, final)
+    lines += _reproduce_section(default, tuning, tuned, ppo_tuning or [], ppo, collapse or [])
     return "\n".join(lines) + "\n"
+
+
+def _seeds_flag(seeds) -> str:
+    seeds = [int(x) for x in seeds]
+    return str(len(seeds)) if seeds == list(range(len(seeds))) else ",".join(map(str, seeds))
+
+
+def _reproduce_section(default, tuning, tuned, ppo_tuning, ppo, collapse) -> list[str]:
+    """The commands that wrote this page's inputs, read back from the inputs themselves,
+    into the layout ``experiments.advantage --runs RUNS`` reads."""
+    cmds = []
+    if default:
+        cmds.append("python -m experiments.ensemble --seeds "
+                    f"{_seeds_flag(default['seeds'])} --out RUNS/ensemble_default")
+    for m, sw in tuning.items():
+        grid = " ".join(f"--grid {k}={','.join(f'{v:g}' for v in vals)}"
+                        for k, vals in sw["grid"].items())
+        cmds.append(f"python -m experiments.sweep --model {m} --seeds "
+                    f"{_seeds_flag(sw['seeds'])} --episodes {sw['episodes']} {grid} "
+                    f"--out RUNS/tune_{m}")
+    for res in tuned.values():
+        for m, v in res["models"].items():
+            c = v["config"]
+            cmds.append(f"python -m experiments.ensemble --seeds {_seeds_flag(res['seeds'])} "
+                        f"--models {m} --actor-lr {c['actor_lr']:g} --critic-lr "
+                        f"{c['critic_lr']:g} --out RUNS/tuned_{m}")
+    for res, kind in [(r, "tune") for r in ppo_tuning] + [(r, "study") for r in ppo]:
+        for n, v in res["networks"].items():
+            lr = v["config"]["lr"]
+            name = f"ppo_tune_{n}_{lr:g}" if kind == "tune" else f"ppo_study_{n}"
+            cmds.append(f"python -m experiments.ppo --seeds {_seeds_flag(res['seeds'])} "
+                        f"--networks {n} --lr {lr:g} --timesteps "
+                        f"{v['config']['total_timesteps']} --out RUNS/{name}")
+    for g in collapse:
+        cmds.append(f"python -m experiments.sweep --model {g['model']} --seeds "
+                    f"{_seeds_flag(g['seed'])} --episodes {g['returns'].shape[1]} --grid lr={g['lr']:g} "
+                    f"--out RUNS/faithful_diag_{g['model']}")
+    cmds.append("python -m experiments.advantage --runs RUNS --readme README.md")
+    return ["", "## Reproducing this page", "",
+            ("The commands that wrote its inputs (read back from them), into the layout "
+             "`--runs RUNS` reads; each one resumes where it stopped with `--resume` "
+             "(the sweeps and ensembles)."), "", "```", *cmds, "```"]
 
 
 def model_table(faithful: dict, tuned_s: dict, final: dict) -> list[str]:
@@ -518,13 +562,19 @@ def parameter_steps(theta: np.ndarray, head_norm: np.ndarray) -> dict:
             "head_step": np.abs(np.diff(np.asarray(head_norm, np.float64), axis=1))}
 
 
-def collapse_groups(diag: dict, model: str) -> list[dict]:
+def collapse_groups(diag: dict, model: str, max_return: float | None = None) -> list[dict]:
     """Per learning rate of a sweep's ``diagnostics.npz`` (as a dict of arrays) that has
     solved and unsolved agents: the per-agent series of the collapse diagnostics
     (:data:`_DIAG`) and the returns, with the agents' solve episodes, and the final head
-    (``final_logit_gap``, ``final_live_units``, ``head_z``) where the file has it."""
+    (``final_logit_gap``, ``final_live_units``, ``head_z``) where the file has it. With
+    ``max_return``, a solved agent's returns after its solve episode are held at it (it
+    passed the criterion and stopped training)."""
     steps = parameter_steps(diag["theta"], diag["head_norm"])
-    series = {"returns": diag["returns"], "entropy": diag["entropy"],
+    returns = np.asarray(diag["returns"], np.float64).copy()
+    if max_return is not None:  # a solved agent stopped training: held at the maximum
+        for i in np.flatnonzero(diag["solved_episode"] >= 0):
+            returns[i, diag["solved_episode"][i]:] = max_return
+    series = {"returns": returns, "entropy": diag["entropy"],
               "max_abs_logit": diag["max_abs_logit"], **steps}
     out = []
     for lr in np.unique(diag["grid_lr"]):
@@ -537,6 +587,7 @@ def collapse_groups(diag: dict, model: str) -> list[dict]:
                 head["head_z"] = diag["head_z"]
             out.append({"model": model, "lr": float(lr), "solved_episode": se,
                         "seed": diag["seed"][m], **head,
+                        "returns_played": np.asarray(diag["returns"], np.float64)[m],
                         **{k: np.asarray(v, np.float64)[m] for k, v in series.items()}})
     return out
 
@@ -548,7 +599,8 @@ def collapse_stats(group: dict, window=COLLAPSE_WINDOW) -> dict:
     100 episodes below 0.01 nats) and whose parameters stopped (median θ and head step of
     their last 100 episodes below 1e-4); with the final head, per group the fraction whose
     final actor picks one action for every PQC output ``z`` in [-1, 1] (the logit gap has
-    one sign) and the median number of live hidden units."""
+    one sign), the median number of live hidden units and the median of the largest
+    ``|logit gap|`` over ``z``."""
     with warnings.catch_warnings():  # a run shorter than the window: NaN, not a warning
         warnings.simplefilter("ignore", RuntimeWarning)
         return _collapse_stats(group, window)
@@ -576,10 +628,35 @@ def _collapse_stats(group: dict, window) -> dict:
                              "unsolved": float(one_action[~solved].mean())}
         out["live_units"] = {"solved": float(np.median(live[solved])),
                              "unsolved": float(np.median(live[~solved]))}
+        big = np.abs(gap).max(1)
+        out["max_gap"] = {"solved": float(np.median(big[solved])),
+                          "unsolved": float(np.median(big[~solved]))}
     return out
 
 
-def _collapse_section(groups: list[dict]) -> list[str]:
+def same_run(group: dict, default: dict | None) -> str:
+    """How far a diagnostics group reproduces the paper-faithful ensemble (same model, lr
+    and seeds): the seeds whose solve episodes agree, or why they are not comparable."""
+    v = (default or {}).get("models", {}).get(group["model"])
+    if v is None or v["config"]["actor_lr"] != group["lr"] \
+            or list(map(int, default["seeds"])) != group["seed"].tolist():
+        return "not the paper-faithful ensemble's run"
+    se = np.asarray(v["solved_episode"])
+    same = int((se == group["solved_episode"]).sum())
+    out = (f"solve episodes equal to the paper-faithful ensemble's for {same} of {se.size} "
+           f"seeds (the ensemble: {int((se >= 0).sum())} solved)")
+    ens = np.array([[np.nan if x is None else x for x in row] for row in v["returns"]])
+    ours = group["returns_played"][:, :ens.shape[1]]
+    diff = [(int(s), int(np.flatnonzero(row)[0]) + 1) for s, row in
+            zip(group["seed"], ~((ens == ours) | (np.isnan(ens) & np.isnan(ours))))
+            if row.any()]
+    if diff:
+        out += "; returns differ for seeds " + ", ".join(
+            f"{s} (from episode {e})" for s, e in diff) + ", identical before"
+    return out
+
+
+def _collapse_section(groups: list[dict], default: dict | None = None) -> list[str]:
     if not groups:
         return []
     a, b = COLLAPSE_WINDOW
@@ -593,8 +670,9 @@ def _collapse_section(groups: list[dict]) -> list[str]:
            "agent can solve before episode 100, so both groups are complete):"), "",
            ("| model | lr | agents (solved / collapsed) | return | entropy (nats) | "
             "max \\|logit\\| | θ step | head step | final actor: one action for every z | "
-            "final live hidden units | collapsed: deterministic / stopped at the end |"),
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "final: max \\|logit gap\\| over z | final live hidden units | "
+            "collapsed: deterministic / stopped at the end |"),
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def pair(s, k, fmt="{:.3g}"):
         if k not in s:
@@ -607,6 +685,7 @@ def _collapse_section(groups: list[dict]) -> list[str]:
                    f"{pair(s, 'returns', '{:.0f}')} | {pair(s, 'entropy')} | "
                    f"{pair(s, 'max_abs_logit')} | {pair(s, 'theta_step')} | "
                    f"{pair(s, 'head_step')} | {pair(s, 'one_action', '{:.0%}')} | "
+                   f"{pair(s, 'max_gap', '{:.0f}')} | "
                    f"{pair(s, 'live_units', '{:g}')} | "
                    f"{s['unsolved_deterministic']:.0%} / {s['unsolved_stopped']:.0%} |")
     return out + ["", ("Each cell: solved / collapsed. Final actor: the parameters at the solve "
@@ -617,12 +696,16 @@ def _collapse_section(groups: list[dict]) -> list[str]:
                   "Deterministic: mean entropy of the last 100 episodes below 0.01 nats; "
                   "stopped: median θ step and head step of the last 100 episodes below "
                   "1e-4."), "",
+                  *[f"{g['model']}: {same_run(g, default)}." for g in groups],
+                  ("(The sweep and the ensemble train the same configuration and seeds "
+                   "through differently composed batches.)"), "",
                   "![collapse diagnostics](advantage_collapse.png)", ""]
 
 
 def plot_collapse(path: Path, groups: list[dict], episodes: int = 300) -> None:
     """One row per group, one column per diagnostic: the solved agents' median and 10–90 %
-    band against the episode (an agent leaves them at its solve episode), every collapsed
+    band against the episode (an agent leaves them at its solve episode; its return is held
+    at the maximum), every collapsed
     agent as a thin line; log axes floored at 1e-6."""
     import matplotlib
 
@@ -665,6 +748,7 @@ def plot_collapse(path: Path, groups: list[dict], episodes: int = 300) -> None:
         if gap and "final_logit_gap" in g:
             ax = axes[r, len(cols)]
             z, y = g["head_z"], g["final_logit_gap"]
+            y = y * np.where(y[:, :1] < 0, -1.0, 1.0)  # oriented: every agent's > 0 at z = -1
             lo, med, hi = np.percentile(y[solved], [10, 50, 90], axis=0)
             ax.fill_between(z, lo, hi, color="tab:blue", alpha=0.25, lw=0)
             ax.plot(z, med, color="tab:blue", lw=1.5)
@@ -673,11 +757,12 @@ def plot_collapse(path: Path, groups: list[dict], episodes: int = 300) -> None:
             ax.axhline(0, color="k", lw=0.5)
             ax.set_yscale("symlog", linthresh=1.0)
             if r == 0:
-                ax.set_title("final actor: logit gap (a=1 − a=0)", fontsize=9)
+                ax.set_title("final actor: ±(logit 1 − logit 0), + at z = −1", fontsize=9)
             if r == len(groups) - 1:
                 ax.set_xlabel("PQC output z")
-    fig.suptitle("collapsed (unsolved at 1500 episodes) against solved seeds, "
-                 "paper-faithful configuration, seeds 0–49", fontsize=10)
+    seeds = np.concatenate([g["seed"] for g in groups])
+    fig.suptitle(f"collapsed (unsolved at the cap) against solved agents, seeds "
+                 f"{seeds.min()}–{seeds.max()}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -691,7 +776,9 @@ def load_diagnostics(path: Path) -> list[dict]:
         return []
     with np.load(path, allow_pickle=False) as f:
         diag = {k: f[k] for k in f.files}
-    return collapse_groups(diag, sw["model"])
+    c = sw["base_config"]
+    env = CartPoleParams(frequency_hz=c["frequency_hz"], episode_seconds=c["episode_seconds"])
+    return collapse_groups(diag, sw["model"], float(env.max_return))
 
 
 def parse_args(argv=None):
