@@ -19,7 +19,7 @@ Inputs (each optional; a missing one is reported as not run), by default in ``--
 * ``faithful_diag_M/diagnostics.npz``: the collapse diagnostics of the paper-faithful
   configuration (``python -m experiments.sweep --model M --seeds 50 --episodes 1500
   --grid lr=LR --out RUNS/faithful_diag_M``, LR the paper-faithful one); ``--diagnostics``.
-* ``sweep_lr_hybrid_exact/sweep.json``: a sweep shown as the one-batch example; ``--sweep``.
+* ``tune_hybrid_exact/sweep.json``: the sweep shown as the one-batch example; ``--sweep``.
 
 Every number in the page comes from these files. Figures written beside the page:
 ``advantage_tuning.png`` (episodes-to-solve and solved fraction against the learning rate
@@ -197,7 +197,7 @@ def _sweep_section(sweep: dict | None) -> list[str]:
                     for k, vals in sweep["grid"].items())
     out = ["## One sweep, one batch", "",
            (f"`python -m experiments.sweep --model {sweep['model']} --seeds "
-           f"{len(sweep['seeds'])} --episodes {sweep['episodes']} {grid}` trained its "
+           f"{_seeds_flag(sweep['seeds'])} --episodes {sweep['episodes']} {grid}` trained its "
            f"{n} agents as one batch in {sweep['wall_time_s']:.0f} s of wall time (2 shared "
            "CPU cores under other users' load; compilation included), on seeds "
            f"{min(sweep['seeds'])}–{max(sweep['seeds'])}:"),
@@ -807,7 +807,7 @@ def parse_args(argv=None):
         "ppo": sorted(r.glob("ppo_study_*/results.json")),
         "ppo_tuning": sorted(r.glob("ppo_tune_*/results.json")),
         "diagnostics": [r / f"faithful_diag_{m}" / "diagnostics.npz" for m in MODELS],
-        "sweep": r / "sweep_lr_hybrid_exact" / "sweep.json"}
+        "sweep": r / "tune_hybrid_exact" / "sweep.json"}
     for k, v in defaults.items():
         if getattr(args, k) is None:
             setattr(args, k, v)

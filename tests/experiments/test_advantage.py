@@ -120,3 +120,6 @@ def test_page_from_a_real_sweep(tmp_path):
     assert "## Why seeds collapse" in text and "| hybrid_exact | 0.2 | 1 / 2 |" in text
     assert (page.parent / "advantage_collapse.png").stat().st_size > 0
     assert "No tuning sweep was run." in text
+    assert ("python -m experiments.sweep --model hybrid_exact --seeds 3,7,11 --episodes 4 "
+            "--grid lr=0.2 --out RUNS/faithful_diag_hybrid_exact") in text
+    assert "not the paper-faithful ensemble's run" in text  # no ensemble in tmp_path
