@@ -16,6 +16,9 @@ Inputs (each optional; a missing one is reported as not run), by default in ``--
 * ``ppo_study_*/results.json``: the PPO study runs, each network at its chosen learning
   rate (``python -m experiments.ppo --networks N --lr LR --out RUNS/ppo_study_N``);
   ``--ppo``.
+* ``ppo_reference/results.json``: PureJaxRL's own network, the check of the PPO
+  implementation (``python -m experiments.ppo --seeds 8 --networks purejaxrl --out
+  RUNS/ppo_reference``); ``--ppo-reference``.
 * ``faithful_diag_M/diagnostics.npz``: the collapse diagnostics of the paper-faithful
   configuration (``python -m experiments.sweep --model M --seeds 50 --episodes 1500
   --grid lr=LR --out RUNS/faithful_diag_M``, LR the paper-faithful one); ``--diagnostics``.
@@ -211,11 +214,12 @@ def _sweep_section(sweep: dict | None) -> list[str]:
 
 def render(default: dict | None, tuning: dict, tuned: dict, ppo: list,
            sweep: dict | None = None, ppo_tuning: list | None = None,
-           collapse: list | None = None) -> str:
+           collapse: list | None = None, ppo_reference: dict | None = None) -> str:
     """The page's markdown. ``default``/``tuned``: ensemble ``results.json`` contents (tuned:
     name -> results); ``tuning``: model -> ``sweep.json``; ``ppo``: the PPO study runs'
     ``results.json`` contents; ``ppo_tuning``: the PPO tuning runs' (one per learning rate);
-    ``collapse``: :func:`collapse_groups` of the paper-faithful diagnostics."""
+    ``collapse``: :func:`collapse_groups` of the paper-faithful diagnostics;
+    ``ppo_reference``: the PPO run of PureJaxRL's own network (the implementation check)."""
     faithful = ensemble_summaries(default)
     tuned_s, same = tuned_summaries(faithful, tuning, tuned)
     choice = ppo_choice([ppo_summaries(p) for p in ppo_tuning or []])
@@ -244,11 +248,12 @@ def render(default: dict | None, tuning: dict, tuned: dict, ppo: list,
         lines += ["Tuned column without a sweep of its own (learning rate borrowed, not tuned): "
                   + ", ".join(f"{m} (lr {tuned_s[m]['lr']:g})" for m in borrowed) + ".", ""]
     lines += _ratio_section(faithful, tuned_s, final)
-    lines += _ppo_section(choice, final)
+    lines += _ppo_section(choice, final, ppo_summaries(ppo_reference).get("purejaxrl"))
     lines += _collapse_section(collapse or [], default)
     lines += _sweep_section(sweep)
     lines += _answer(faithful, tuned_s, final)
-    lines += _reproduce_section(default, tuning, tuned, ppo_tuning or [], ppo, collapse or [])
+    lines += _reproduce_section(default, tuning, tuned, ppo_tuning or [], ppo, collapse or [],
+                                ppo_reference)
     return "\n".join(lines) + "\n"
 
 
@@ -257,7 +262,8 @@ def _seeds_flag(seeds) -> str:
     return str(len(seeds)) if seeds == list(range(len(seeds))) else ",".join(map(str, seeds))
 
 
-def _reproduce_section(default, tuning, tuned, ppo_tuning, ppo, collapse) -> list[str]:
+def _reproduce_section(default, tuning, tuned, ppo_tuning, ppo, collapse,
+                       reference=None) -> list[str]:
     """The commands that wrote this page's inputs, read back from the inputs themselves,
     into the layout ``experiments.advantage --runs RUNS`` reads."""
     cmds = []
@@ -276,10 +282,12 @@ def _reproduce_section(default, tuning, tuned, ppo_tuning, ppo, collapse) -> lis
             cmds.append(f"python -m experiments.ensemble --seeds {_seeds_flag(res['seeds'])} "
                         f"--models {m} --actor-lr {c['actor_lr']:g} --critic-lr "
                         f"{c['critic_lr']:g} --out RUNS/tuned_{m}")
-    for res, kind in [(r, "tune") for r in ppo_tuning] + [(r, "study") for r in ppo]:
+    runs = [(r, "tune") for r in ppo_tuning] + [(r, "study") for r in ppo]
+    for res, kind in runs + ([(reference, "reference")] if reference else []):
         for n, v in res["networks"].items():
             lr = v["config"]["lr"]
-            name = f"ppo_tune_{n}_{lr:g}" if kind == "tune" else f"ppo_study_{n}"
+            name = {"tune": f"ppo_tune_{n}_{lr:g}", "study": f"ppo_study_{n}",
+                    "reference": "ppo_reference"}[kind]
             cmds.append(f"python -m experiments.ppo --seeds {_seeds_flag(res['seeds'])} "
                         f"--networks {n} --lr {lr:g} --timesteps "
                         f"{v['config']['total_timesteps']} --out RUNS/{name}")
@@ -297,7 +305,7 @@ def _reproduce_section(default, tuning, tuned, ppo_tuning, ppo, collapse) -> lis
 def model_table(faithful: dict, tuned_s: dict, final: dict) -> list[str]:
     """The per-model table: paper / paper-faithful / fairly tuned / PPO (markdown lines;
     ``final``: network -> its PPO study run, :func:`ppo_final`)."""
-    lines = ["| model | paper | ours, paper-faithful | ours, fairly tuned | PPO (episodes) |",
+    lines = ["| model | paper | ours, paper-faithful | ours, fairly tuned | PPO |",
              "|---|---|---|---|---|"]
     for m in MODELS:
         p = PAPER[m]
@@ -306,8 +314,12 @@ def model_table(faithful: dict, tuned_s: dict, final: dict) -> list[str]:
             else "not run"
         t = _fmt(tuned_s[m]["summary"]) + f" (lr {tuned_s[m]['lr']:g})" if m in tuned_s \
             else "not run"
-        pp = (f"{_fmt(final[m]['summary'])} (lr {final[m]['lr']:g})" if m in final
-              else "not run")
+        pp = "not run"
+        if m in final:
+            v = final[m]
+            pp = f"{_fmt(v['summary'])} (lr {v['lr']:g})"
+            if v["steps"]["n_solved"]:
+                pp += f"; env-steps {_steps(v['steps'])}"
         lines.append(f"| {m} | {paper} | {f} | {t} | {pp} |")
     return lines
 
@@ -406,8 +418,8 @@ def _seed_range(seeds) -> str:
     return f"{len(seeds)} ({min(seeds)}–{max(seeds)})"
 
 
-def _ppo_section(choice: dict, final: dict) -> list[str]:
-    if not choice and not final:
+def _ppo_section(choice: dict, final: dict, reference: dict | None = None) -> list[str]:
+    if not choice and not final and reference is None:
         return []
     out = ["## PPO", "",
            ("PureJaxRL's CartPole-v1 PPO settings (4 environments × 128 steps per update, "
@@ -419,6 +431,13 @@ def _ppo_section(choice: dict, final: dict) -> list[str]:
            "from the value of its final state instead of counting as a termination; "
            "`hybrid_ps` draws fresh shots for every forward pass, so the old and new "
            "policy probabilities of the ratio are independent estimates."), ""]
+    if reference is not None:
+        st = reference["steps"]
+        out += [(f"The check: `purejaxrl` at PureJaxRL's lr {reference['lr']:g}, "
+                 f"{reference['timesteps']} env-steps, seeds "
+                 f"{_seed_range(reference['seeds'])}: solved {st['n_solved']}/{st['n']} in "
+                 f"{_steps(st)} env-steps, mean return of the last 100 episodes "
+                 f"{reference['last100']:.1f}."), ""]
     if choice:
         out += [("The learning rate of each network by the tuning procedure above, on the "
                  "tuning seeds, with PPO's own budget (its env-steps; unsolved agents counted "
@@ -793,6 +812,7 @@ def parse_args(argv=None):
     p.add_argument("--ppo", type=Path, nargs="*", default=None)
     p.add_argument("--ppo-tuning", type=Path, nargs="*", default=None)
     p.add_argument("--diagnostics", type=Path, nargs="*", default=None)
+    p.add_argument("--ppo-reference", type=Path, default=None)
     p.add_argument("--sweep", type=Path, default=None,
                    help="a sweep.json to show as the one-batch sweep (its sweep.png is copied)")
     p.add_argument("--out", type=Path, default=Path("docs/advantage.md"))
@@ -807,6 +827,7 @@ def parse_args(argv=None):
         "ppo": sorted(r.glob("ppo_study_*/results.json")),
         "ppo_tuning": sorted(r.glob("ppo_tune_*/results.json")),
         "diagnostics": [r / f"faithful_diag_{m}" / "diagnostics.npz" for m in MODELS],
+        "ppo_reference": r / "ppo_reference" / "results.json",
         "sweep": r / "tune_hybrid_exact" / "sweep.json"}
     for k, v in defaults.items():
         if getattr(args, k) is None:
@@ -828,7 +849,8 @@ def main(argv=None) -> int:
     ppo_tuning = [r for p in args.ppo_tuning if (r := _load(p)) is not None]
     collapse = [g for p in args.diagnostics for g in load_diagnostics(p)]
     sweep = _load(args.sweep)
-    text = render(_load(args.default), tuning, tuned, ppo, sweep, ppo_tuning, collapse)
+    text = render(_load(args.default), tuning, tuned, ppo, sweep, ppo_tuning, collapse,
+                  _load(args.ppo_reference))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
     if sweep is not None:
