@@ -56,7 +56,12 @@ def test_ppo_final_takes_the_tuned_rate_and_ratios_in_env_steps():
     budget = 512 * 10
     assert r["steps_capped"]["ratio"] == pytest.approx(
         np.where(hy >= 0, hy, budget).mean() / cl.mean())
-    text = advantage.render(None, {}, {}, study, ppo_tuning=tune)
+    ref = _ppo_run([0, 1], 2.5e-4, {"purejaxrl": ([3000, 4000], 500.0)})
+    text = advantage.render(None, {}, {}, study, ppo_tuning=tune, ppo_reference=ref)
+    assert "`purejaxrl` at PureJaxRL's lr 0.00025, 5120 env-steps, seeds 2 (0–1): solved " \
+        "2/2 in 3500 ± 500 (median 3500) env-steps" in text
+    assert "--networks purejaxrl --lr 0.00025 --timesteps 5120 --out RUNS/ppo_reference" \
+        in text
     assert f"{r['steps']['ratio']:.2f} [{r['steps']['lo']:.2f}, {r['steps']['hi']:.2f}]" \
         in text
     assert "| hybrid_exact | 0.1 | 5120 | 30 (0–29) | 25/30 |" in text
