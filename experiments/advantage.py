@@ -348,7 +348,8 @@ def _procedure_section(tuning: dict) -> list[str]:
                        f"| {pt['lr']:g} | {pt['n_solved']}/{pt['n']} | {mean} | {chosen} |")
         if "best" not in sw:
             notes.append(f"{m}'s sweep had run {sw['episodes_done']} of "
-                         f"{sw['episodes']} episodes when read (`--status`): each mean lies in the "
+                         f"{sw['episodes']} episodes when read (`--status`; `--resume` continues it): "
+                         "each mean lies in the "
                          "interval shown (unsolved agents counted at the next episode and at "
                          "the cap); the choice is " + ("decided: its upper bound is below "
                                                        "every other lower bound."
