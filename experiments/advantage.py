@@ -267,7 +267,7 @@ def _reproduce_section(default, tuning, tuned, ppo_tuning, ppo, collapse,
     """The commands that wrote this page's inputs, read back from the inputs themselves,
     into the layout ``experiments.advantage --runs RUNS`` reads."""
     cmds = []
-    if default:
+    if default and "seeds" in default:  # every ensemble results.json records its seeds
         cmds.append("python -m experiments.ensemble --seeds "
                     f"{_seeds_flag(default['seeds'])} --out RUNS/ensemble_default")
     for m, sw in tuning.items():
@@ -659,7 +659,7 @@ def same_run(group: dict, default: dict | None) -> str:
     and seeds): the seeds whose solve episodes agree, or why they are not comparable."""
     v = (default or {}).get("models", {}).get(group["model"])
     if v is None or v["config"]["actor_lr"] != group["lr"] \
-            or list(map(int, default["seeds"])) != group["seed"].tolist():
+            or list(map(int, default.get("seeds", []))) != group["seed"].tolist():
         return "not the paper-faithful ensemble's run"
     se = np.asarray(v["solved_episode"])
     same = int((se == group["solved_episode"]).sum())
