@@ -22,6 +22,7 @@ import csv
 import json
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -186,7 +187,9 @@ def plot_figures(out: Path, results: dict) -> None:
             cnt = np.bincount(idx, minlength=len(grid))[:len(grid)]
             curves.append(np.where(cnt > 0, sums / np.maximum(cnt, 1), np.nan))
         curves = np.asarray(curves)
-        mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
+        with warnings.catch_warnings():  # a 1 % bin in which no agent ended an episode: NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
         ax.plot(grid, mean, color=_COLORS[n], label=_LABELS[n], lw=1.2)
         ax.fill_between(grid, np.maximum(mean - std, 0), np.minimum(mean + std, c.max_return),
                         color=_COLORS[n], alpha=0.2, lw=0)
