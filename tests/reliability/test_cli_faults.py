@@ -227,6 +227,6 @@ def test_new_study_clis_refuse_a_file_valued_out_before_any_work(tmp_path, capsy
     assert main([*args, "--out", str(target / "below")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"error: --out {target} is a file, not a directory",
-                   f"error: --out {target / 'below'} is not a writable directory "
-                   "(Not a directory)"]
+                   (f"error: --out {target / 'below'} is not a writable directory "
+                    "(Not a directory)")]
     assert target.read_text() == "keep me"
