@@ -111,7 +111,7 @@ def ppo_final(ppo_s: list[dict], choice: dict) -> dict:
     """Per network, its study run: the one at the tuned learning rate if the network was
     tuned, else its only run (a network with several untuned runs is left out)."""
     out = {}
-    for n in {n for s in ppo_s for n in s}:
+    for n in dict.fromkeys(n for s in ppo_s for n in s):  # first-seen order, deterministic
         runs = [s[n] for s in ppo_s if n in s]
         if n in choice:
             runs = [v for v in runs if v["lr"] == choice[n]["lr"]]
