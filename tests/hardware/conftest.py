@@ -58,3 +58,33 @@ def ansatz_checkpoint(tmp_path_factory):
         return made[name]
 
     return make
+
+
+@pytest.fixture
+def episode_without_jax():
+    """``run(policy, compiler) -> episode``: one emulator episode (VTT Q5 noise, 64 shots,
+    50 Hz) from a reset computed beforehand, run under ``jax.transfer_guard("disallow")``,
+    so any JAX call on host data inside a control step raises."""
+    import dataclasses
+
+    import jax
+
+    from qjax.env import CartPoleParams
+    from qjax.hardware import make_backend
+    from qjax.hardware.loop import CartPole, run_episode
+
+    def run(policy, compiler):
+        be = make_backend("emulator", noise="vtt_q5", seed=0)
+        be.setup(compiler.program(shots=64))
+        start = CartPole.at(50.0).reset(jax.random.key(0))
+
+        @dataclasses.dataclass(frozen=True)
+        class Fixed(CartPole):
+            def reset(self, key):
+                return start
+
+        with jax.transfer_guard("disallow"):
+            return run_episode(policy=policy, compiler=compiler, backend=be,
+                               plant=Fixed(CartPoleParams()), key=None)
+
+    return run

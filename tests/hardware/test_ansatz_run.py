@@ -11,7 +11,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qjax.env import CartPoleParams
 from qjax.hardware import make_backend
 from qjax.hardware.command_table import validate
 from qjax.hardware.compile import GateStepCompiler, StepCompiler
@@ -102,22 +101,10 @@ def test_exact_readout_episode_takes_the_flax_actors_actions():
             state, _ = cartpole_step(plant, state, mine)
 
 
-def test_a_reupload_step_dispatches_no_jax():
+def test_a_reupload_step_dispatches_no_jax(episode_without_jax):
     actor, variables, ansatz = _agent("reupload")
-    pol = circuit_policy(actor, variables, {})
-    comp = StepCompiler(circuit=ansatz.circuit)
-    be = make_backend("emulator", noise="vtt_q5", seed=0)
-    be.setup(comp.program(shots=64))
-    start = CartPole.at(50.0).reset(jax.random.key(0))
-
-    @dataclasses.dataclass(frozen=True)
-    class Fixed(CartPole):
-        def reset(self, key):
-            return start
-
-    with jax.transfer_guard("disallow"):
-        ep = run_episode(policy=pol, compiler=comp, backend=be, plant=Fixed(CartPoleParams()),
-                         key=None)
+    ep = episode_without_jax(circuit_policy(actor, variables, {}),
+                             StepCompiler(circuit=ansatz.circuit))
     assert ep["score"] >= 1 and len(ep["host_s"]) == ep["score"]
 
 

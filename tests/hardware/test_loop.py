@@ -1,7 +1,6 @@
 """The host loop's own parts: the plant against Gymnasium and qjax.env, the numpy head and θ
 against the flax module, and a step that dispatches no JAX."""
 
-import dataclasses
 import time
 
 import gymnasium as gym
@@ -86,25 +85,13 @@ def test_theta_is_the_modules():
     np.testing.assert_allclose(z0, z1, atol=1e-5)
 
 
-def test_a_step_dispatches_no_jax():
+def test_a_step_dispatches_no_jax(episode_without_jax):
     """With JAX's transfer guard set to disallow, any jax.numpy call on host data inside the
     step raises; the episode (reset precomputed) runs through."""
     actor, variables = _actor()
     pol = HybridPolicy(theta=policy_theta(actor, variables), head=numpy_head(actor, variables),
                        source={})
-    comp = StepCompiler()
-    be = make_backend("emulator", noise="vtt_q5", seed=0)
-    be.setup(comp.program(shots=64))
-    start = CartPole.at(50.0).reset(jax.random.key(0))
-
-    @dataclasses.dataclass(frozen=True)
-    class Fixed(CartPole):
-        def reset(self, key):
-            return start
-
-    plant = Fixed(CartPoleParams())
-    with jax.transfer_guard("disallow"):
-        ep = run_episode(policy=pol, compiler=comp, backend=be, plant=plant, key=None)
+    ep = episode_without_jax(pol, StepCompiler())
     assert ep["score"] >= 1 and len(ep["host_s"]) == ep["score"]
     with pytest.raises(Exception, match="[Dd]isallowed"), jax.transfer_guard("disallow"):
         jnp.asarray(np.ones(3)) + 1

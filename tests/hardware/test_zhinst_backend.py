@@ -259,6 +259,13 @@ def _program(mode="waveforms", shots=64, header="0.2", seqc_trigger="trigger"):
     return comp, comp.program(shots=shots, validate_schema=False)
 
 
+def _shot_bits(server, ones: int, shots: int) -> np.ndarray:
+    """``shots`` readout bits with ``ones`` of them 1, in the fake server's random order."""
+    bits = np.zeros(shots)
+    bits[:ones] = 1.0
+    return server.rng.permutation(bits)
+
+
 def _config(**kw):
     return ZhinstConfig(hdawg=HD, uhfqa=QA, **kw)
 
@@ -637,10 +644,7 @@ def test_what_reaches_the_device_reproduces_the_physics():
         table = json.loads(server.values[f"/{HD}/awgs/0/commandtable/data"])
         played = StepArtifacts(command_table=table, waveforms=waves, beta=np.zeros(3),
                                theta=0.0, pulses=())
-        ones = emulator.execute(played).ones
-        bits = np.zeros(shots)
-        bits[:ones] = 1.0
-        return server.rng.permutation(bits)
+        return _shot_bits(server, emulator.execute(played).ones, shots)
 
     server = FakeDataServer(results=play)
     be = ZhinstBackend(config=_config(), session_factory=_factory(server))
@@ -681,10 +685,7 @@ def test_a_one_pulse_circuit_program_reaches_the_device_and_reproduces_its_probs
         assert len(table["table"]) == 1
         played = StepArtifacts(command_table=table, waveforms=waves, beta=np.zeros(9),
                                theta=0.0, pulses=())
-        ones = emulator.execute(played).ones
-        bits = np.zeros(shots)
-        bits[:ones] = 1.0
-        return server.rng.permutation(bits)
+        return _shot_bits(server, emulator.execute(played).ones, shots)
 
     server = FakeDataServer(results=play)
     be = ZhinstBackend(config=_config(), session_factory=_factory(server))
