@@ -4,7 +4,9 @@
     python -m experiments.ensemble --seeds 5 --models hybrid_exact --episodes 300
     python -m experiments.ensemble --tune                # the hyperparameter procedure
 
-Each model's seeds train as one vmapped, jitted batch (:func:`qjax.agents.train`). Writes
+Each model's seeds train as one vmapped, jitted batch (:func:`qjax.agents.train`), the
+models at once on ``--jobs`` threads (default: the CPU cores; the results do not depend on
+it, :func:`qjax.parallel.train_concurrently`). Writes
 into ``--out`` (default ``runs/ensemble``): ``results.json`` (configs, per-seed returns and
 solve episodes, summary, the paper's numbers, the tuning record), ``returns_<model>.csv``,
 ``solve_episodes.csv``, ``summary.md`` / ``summary.csv`` (mean ± std episodes-to-solve and
@@ -28,7 +30,7 @@ import numpy as np
 
 from experiments import _cli
 from qjax import parallel, validate
-from qjax.agents import CheckpointError, TrainConfig, check_run_dir, train, train_batch
+from qjax.agents import CheckpointError, TrainConfig, check_run_dir, train_batch
 from qjax.agents.checkpoint import CheckpointWarning, discard_run, run_status
 from qjax.env import paper_frequency
 from qjax.models import ANSATZ_NAMES, MODEL_NAMES
@@ -252,6 +254,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--overwrite", action="store_true",
                    help="discard the checkpoints of a run already in --out and start over")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--jobs", type=_cli.positive_int("--jobs"), default=None,
+                   help="models trained at once, each on its own thread (default: the CPU "
+                        "cores; results are the same for any value)")
     p.add_argument("--ansatz", type=_cli.ansatz, default="paper",
                    help="circuit of the hybrid models: paper (default), "
                         f"{', '.join(ANSATZ_NAMES[1:])}, or NAME:N for N qubits "
@@ -523,18 +528,19 @@ def main(argv=None) -> int:
     except (ValueError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    model = None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("always", CheckpointWarning)
             warnings.showwarning = _one_line_warning
-            results, wall, t_all = {}, {}, time.perf_counter()
-            for model, c in configs.items():
-                results[model], wall[model] = _train_model(model, c, args, mesh)
+            t_all = time.perf_counter()
+            results, wall = _train_models(configs, args, mesh)
     except KeyboardInterrupt:
-        status = run_status(args.out / model) if model is not None else None
-        done = status.episodes_done if status is not None else 0
-        print(f"\ninterrupted at episode {done} ({model}); rerun with --resume",
+        stopped = []
+        for m in configs:
+            status = run_status(args.out / m)
+            if status is None or not status.complete:
+                stopped.append(f"{status.episodes_done if status else 0} ({m})")
+        print(f"\ninterrupted at episode {', '.join(stopped)}; rerun with --resume",
               file=sys.stderr, flush=True)
         return 130
     except CheckpointError as e:
@@ -549,24 +555,40 @@ def main(argv=None) -> int:
     return 0
 
 
-def _train_model(m: str, c: TrainConfig, args: argparse.Namespace, mesh):
-    """Train one model's seeds (one process, sharded, or this process's share)."""
-    t0 = time.perf_counter()
+#: Run order of concurrent models: the longest first (measured wall of the default study).
+LONGEST_FIRST = ("classical", "hybrid_ps", "hybrid_exact")
+
+
+def _train_models(configs: dict, args: argparse.Namespace, mesh) -> tuple[dict, dict]:
+    """Train every model's seeds: ``(results, wall seconds)`` per model. One process,
+    unsharded: the models run at once on ``--jobs`` threads
+    (:func:`qjax.parallel.train_concurrently`); sharded or multi-process: one after another."""
     kw = {"resume": args.resume, "progress": jax.process_index() == 0 and not args.no_progress,
-          "chunk_episodes": args.chunk, "desc": m}
-    if jax.process_count() > 1:  # each process trains its share; checkpoints per process
-        result = parallel.train_distributed(
-            c, args.seeds, out_dir=args.out / m / f"process_{jax.process_index()}", **kw)
-    elif mesh is not None:
-        result = parallel.train_sharded(c, args.seeds, mesh=mesh, out_dir=args.out / m, **kw)
+          "chunk_episodes": args.chunk}
+    results, wall = {}, {}
+    if mesh is None and jax.process_count() == 1:
+        order = sorted(configs, key=lambda m: LONGEST_FIRST.index(m))
+        jobs = [dict(config=configs[m], seeds=args.seeds, out_dir=args.out / m, desc=m, **kw)
+                for m in order]
+        for m, r in zip(order, parallel.train_concurrently(jobs, workers=args.jobs)):
+            results[m], wall[m] = r, r.wall_time_s
     else:
-        result = train(c, args.seeds, out_dir=args.out / m, **kw)
-    wall = time.perf_counter() - t0
-    sm = result.summary()
-    print(f"[{m}] solved {sm['n_solved']}/{sm['n_seeds']}, episodes to solve "
-          f"{_fmt(sm['mean_episodes_to_solve'], sm['std_episodes_to_solve'])}, "
-          f"{wall:.0f} s", flush=True)
-    return result, wall
+        for m, c in configs.items():
+            t0 = time.perf_counter()
+            if jax.process_count() > 1:  # each process trains its share; checkpoints apart
+                results[m] = parallel.train_distributed(
+                    c, args.seeds, out_dir=args.out / m / f"process_{jax.process_index()}",
+                    desc=m, **kw)
+            else:
+                results[m] = parallel.train_sharded(c, args.seeds, mesh=mesh,
+                                                    out_dir=args.out / m, desc=m, **kw)
+            wall[m] = time.perf_counter() - t0
+    for m in configs:
+        sm = results[m].summary()
+        print(f"[{m}] solved {sm['n_solved']}/{sm['n_seeds']}, episodes to solve "
+              f"{_fmt(sm['mean_episodes_to_solve'], sm['std_episodes_to_solve'])}, "
+              f"{wall[m]:.0f} s", flush=True)
+    return {m: results[m] for m in configs}, wall
 
 
 if __name__ == "__main__":

@@ -211,6 +211,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     _cli.add_env_flags(p)
     p.add_argument("--shots", type=_cli.positive_int("--shots"), default=1024,
                    help="shots per circuit for hybrid_ps (default 1024)")
+    p.add_argument("--ansatz", type=_cli.ansatz, default="paper",
+                   help="the hybrid models' circuit: a preset or NAME:N for N qubits "
+                        "(qjax.models.ansatz; default paper)")
     p.add_argument("--chunk", type=_cli.positive_int("--chunk"), default=25,
                    help="episodes per jitted chunk / checkpoint (default 25)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
@@ -230,6 +233,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         base = TrainConfig(model=args.model, episodes=args.episodes, shots=args.shots,
+                           ansatz=args.ansatz,
                            frequency_hz=paper_frequency(args.frequency),
                            episode_seconds=args.episode_seconds)
         points, configs, seeds = build_batch(base, args.grid, args.seeds)

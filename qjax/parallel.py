@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -47,6 +48,7 @@ from qjax import validate
 
 __all__ = [
     "SEED_AXIS",
+    "default_workers",
     "gather",
     "initialize_distributed",
     "pad_batch",
@@ -57,6 +59,7 @@ __all__ = [
     "seed_sharding",
     "shard_batch",
     "sharded_vmap",
+    "train_concurrently",
     "train_distributed",
     "train_sharded",
     "trim",
@@ -306,6 +309,75 @@ def train_distributed(config, seeds: Sequence[int], *, n_local_devices: int | No
         solved_episode=np.asarray(full["solved_episode"]).astype(int)[:n],
         actor_params=trim(full["actor_params"], n), critic_params=trim(full["critic_params"], n),
         episodes_run=int(np.max(full["episodes_run"])), state=None)
+
+
+# ------------------------------------------------------------------ concurrent runs
+def default_workers() -> int:
+    """Concurrent training runs by default: the CPU cores this process may use (a batch's
+    episode loop runs on one core)."""
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, n or 1)
+
+
+def train_concurrently(jobs: Sequence[dict], *, workers: int | None = None) -> list:
+    """Run independent :func:`qjax.agents.train` calls on ``workers`` threads at once.
+
+    Each job is the keyword arguments of one ``train`` call (``config``, ``seeds`` and any
+    of ``out_dir``, ``resume``, ``progress``, ``chunk_episodes``, ``desc``, ...). Jobs start
+    in list order (put the longest first), each on the next free thread; a compiled JAX
+    program releases the GIL while it runs, so separate batches use separate cores. A
+    job's result is the result of running it alone, bit for bit: no job shares a batch,
+    a program or a random key with another (only the compile cache).
+
+    If a job raises (or the caller is interrupted, ``KeyboardInterrupt``), every other job
+    stops after its current chunk and checkpoint (:class:`qjax.agents.train.TrainingStopped`),
+    the jobs not started yet never start, and the first error is raised once all threads
+    have stopped: nothing runs on after the call returns.
+
+    Args:
+        jobs: one dict of ``train`` keyword arguments per run.
+        workers: concurrent runs (default :func:`default_workers`).
+    Returns:
+        The ``EnsembleResult`` of each job, in ``jobs`` order.
+    """
+    import threading
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
+
+    from qjax.agents import train
+    from qjax.agents.train import TrainingStopped
+
+    jobs = [dict(j) for j in jobs]
+    for i, j in enumerate(jobs):
+        missing = {"config", "seeds"} - set(j)
+        if missing:
+            raise ValueError(f"jobs[{i}] lacks {', '.join(sorted(missing))}")
+        if "stop" in j:
+            raise ValueError(f"jobs[{i}]: 'stop' is set by train_concurrently")
+    workers = default_workers() if workers is None else validate.positive_int(workers,
+                                                                               "workers")
+    stop = threading.Event()
+
+    def run(j):
+        if stop.is_set():
+            return None
+        return train(**j, stop=stop)
+
+    pool = ThreadPoolExecutor(max_workers=min(workers, len(jobs)) or 1,
+                              thread_name_prefix="qjax-train")
+    futures = [pool.submit(run, j) for j in jobs]
+    try:
+        wait(futures, return_when=FIRST_EXCEPTION)
+    except BaseException:  # the caller was interrupted: stop the jobs, then re-raise
+        stop.set()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    if any(f.done() and f.exception() is not None for f in futures):
+        stop.set()
+    pool.shutdown(wait=True, cancel_futures=True)
+    errors = [f.exception() for f in futures if not f.cancelled() and f.exception()]
+    if errors:  # the error that stopped the others, not their TrainingStopped
+        raise next((e for e in errors if not isinstance(e, TrainingStopped)), errors[0])
+    return [f.result() for f in futures]
 
 
 # ------------------------------------------------------------------ multi-process setup

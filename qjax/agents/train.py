@@ -389,7 +389,7 @@ class EnsembleResult:
 
 def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bool = False,
           progress: bool = True, chunk_episodes: int = 50, sharding=None,
-          compact: bool = True, desc: str | None = None) -> EnsembleResult:
+          compact: bool = True, desc: str | None = None, stop=None) -> EnsembleResult:
     """Train one agent per seed, all seeds in one vmapped, jitted batch.
 
     Args:
@@ -411,13 +411,21 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             unsolved agents (halving; one recompile per halving). Results are unchanged:
             every agent's computation is independent of the others'.
         desc: label of the progress bar (default: the model name).
+        stop: optional ``threading.Event``; once it is set, training raises
+            :class:`TrainingStopped` after the current chunk (and its checkpoint): how a
+            run on another thread is interrupted (:func:`qjax.parallel.train_concurrently`).
     Returns:
         :class:`EnsembleResult`.
     """
     seeds = validate_seeds(seeds)
     return train_batch([config] * len(seeds), seeds, out_dir=out_dir, resume=resume,
                        progress=progress, chunk_episodes=chunk_episodes, sharding=sharding,
-                       compact=compact, desc=desc)
+                       compact=compact, desc=desc, stop=stop)
+
+
+class TrainingStopped(KeyboardInterrupt):
+    """Raised by :func:`train_batch` when its ``stop`` event is set: the run stopped after a
+    chunk checkpoint, like an interrupted one (``resume=True`` continues it)."""
 
 
 _ARRAY_LEAVES = ("actor_lr", "critic_lr", "gamma", "huber_delta", "normalize_returns",
@@ -539,7 +547,7 @@ def _start(configs, seeds, out_dir, resume: bool):
 def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir=None,
                 resume: bool = False, progress: bool = True, chunk_episodes: int = 50,
                 sharding=None, compact: bool = True,
-                desc: str | None = None) -> EnsembleResult:
+                desc: str | None = None, stop=None) -> EnsembleResult:
     """Like :func:`train`, but agent ``i`` has its own config ``configs[i]``.
 
     The configs may differ only in the array-leaf hyperparameters (``actor_lr``,
@@ -581,6 +589,9 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
             saved = _save(out_dir, state, record, saved, configs, seeds,
                           final=done >= n_episodes or solved.all())
         bar.update(done, m, int(solved.sum()))
+        if stop is not None and stop.is_set() and done < n_episodes and not solved.all():
+            bar.close()
+            raise TrainingStopped(f"stopped at episode {done}")
     bar.close()
     jax.block_until_ready(state)
     return EnsembleResult(

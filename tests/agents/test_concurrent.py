@@ -1,0 +1,86 @@
+"""Concurrent training runs (:func:`qjax.parallel.train_concurrently`): each run's result is
+the one it has alone, bit for bit; a failing or interrupted run stops the others after a
+checkpoint, and they resume to the uninterrupted result."""
+
+import jax
+import numpy as np
+import pytest
+
+from qjax import parallel
+from qjax.agents import TrainConfig, train
+from qjax.agents import checkpoint as ckpt_mod
+from qjax.agents.train import TrainingStopped
+
+# 0.6 s episodes: short runs of two different models (two different compiled programs)
+EXACT = TrainConfig(model="hybrid_exact", episode_seconds=0.6, episodes=24, solve_window=3,
+                    actor_lr=0.05, critic_lr=0.05)
+CLASSICAL = TrainConfig(model="classical", episode_seconds=0.6, episodes=24, solve_window=3)
+SEEDS = [0, 1, 2, 3]
+
+
+def _same(a, b):
+    np.testing.assert_array_equal(a.returns, b.returns)
+    np.testing.assert_array_equal(a.solved_episode, b.solved_episode)
+    for x, y in zip(jax.tree.leaves((a.actor_params, a.critic_params)),
+                    jax.tree.leaves((b.actor_params, b.critic_params))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@pytest.fixture(scope="module")
+def alone():
+    return [train(c, SEEDS, progress=False, chunk_episodes=4) for c in (CLASSICAL, EXACT)]
+
+
+def test_concurrent_runs_equal_each_run_alone(alone):
+    jobs = [dict(config=c, seeds=SEEDS, progress=False, chunk_episodes=4)
+            for c in (CLASSICAL, EXACT, EXACT)]
+    got = parallel.train_concurrently(jobs, workers=2)
+    _same(got[0], alone[0])
+    _same(got[1], alone[1])
+    _same(got[2], alone[1])
+
+
+def test_one_failing_run_stops_the_others_and_they_resume(tmp_path, monkeypatch, alone):
+    real = ckpt_mod.save_chunk
+    out_cl, out_ex = tmp_path / "classical", tmp_path / "exact"
+
+    def fail_exact_at_8(out_dir, state, returns, saved):
+        real(out_dir, state, returns, saved)
+        if str(out_dir).endswith("exact") and int(np.max(state.episode)) == 8:
+            raise OSError("disk full (injected)")
+
+    monkeypatch.setattr(ckpt_mod, "save_chunk", fail_exact_at_8)
+    jobs = [dict(config=CLASSICAL, seeds=SEEDS, out_dir=out_cl, progress=False,
+                 chunk_episodes=4),
+            dict(config=EXACT, seeds=SEEDS, out_dir=out_ex, progress=False,
+                 chunk_episodes=4)]
+    with pytest.raises(OSError, match="injected"):  # the cause, not the others' stop
+        parallel.train_concurrently(jobs, workers=2)
+    monkeypatch.undo()
+    status = ckpt_mod.run_status(out_cl)
+    assert status is not None and status.episodes_done >= 4
+    assert ckpt_mod.run_status(out_ex).episodes_done == 8
+    resumed = parallel.train_concurrently([dict(j, resume=True) for j in jobs], workers=2)
+    _same(resumed[0], alone[0])
+    _same(resumed[1], alone[1])
+
+
+def test_a_set_stop_event_stops_a_run_after_its_checkpoint(tmp_path):
+    import threading
+
+    stop = threading.Event()
+    stop.set()
+    with pytest.raises(TrainingStopped):
+        train(EXACT, SEEDS, out_dir=tmp_path / "r", progress=False, chunk_episodes=4,
+              stop=stop)
+    assert ckpt_mod.run_status(tmp_path / "r").episodes_done == 4
+    assert issubclass(TrainingStopped, KeyboardInterrupt)  # CLIs report it as an interrupt
+
+
+@pytest.mark.parametrize("job, message", [
+    (dict(seeds=SEEDS), "lacks config"),
+    (dict(config=EXACT, seeds=SEEDS, stop=None), "'stop' is set by train_concurrently"),
+])
+def test_bad_jobs_are_refused(job, message):
+    with pytest.raises(ValueError, match=message):
+        parallel.train_concurrently([job])
