@@ -415,6 +415,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, default=Path("runs/transfer_matrix"),
                    help="output root (default runs/transfer_matrix)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--jobs", type=_cli.positive_int("--jobs"), default=None,
+                   help="f_train ensembles trained at once, each on its own thread (default: "
+                        "the CPU cores; results are the same for any value)")
     return p.parse_args(argv)
 
 
@@ -555,7 +558,8 @@ def main(argv=None) -> int:
         agents, summary, returns = train_or_load(
             args.recipe, f_train, args.seeds, root / "train", episodes=args.episodes,
             train_shots=args.train_shots, episode_seconds=args.episode_seconds,
-            train_backend=args.train_backend, ansatz=args.ansatz, progress=progress, log=(lambda m: print(m, flush=True)) if progress else None)
+            train_backend=args.train_backend, ansatz=args.ansatz, progress=progress,
+            log=(lambda m: print(m, flush=True)) if progress else None, workers=args.jobs)
     except (ValueError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

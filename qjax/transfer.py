@@ -300,13 +300,16 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
                   root, *, episodes: int | None = None, train_shots: int | None = None,
                   episode_seconds: float = 10.0, train_backend: str = "shots",
                   ansatz: str = "paper", progress: bool = True, log: Callable[[str], None] | None = None,
-                  ) -> tuple[AgentBatch, dict, dict]:
+                  workers: int | None = None) -> tuple[AgentBatch, dict, dict]:
     """Train (or, with checkpoints present, load) one ensemble per training frequency.
 
     Each ``f_train`` has its own trainer run directory ``root/f<label>Hz`` (the trainer's
     layout: ``run.json``, chunk checkpoints, ``agents/seed_<s>/``). A finished run is only
     read back (its chunk checkpoint restores the returns; no episode is played); an
     interrupted one resumes; a directory holding a different run is refused by the trainer.
+    The ensembles train at once on ``workers`` threads, the highest ``f_train`` (the
+    longest episodes) first (:func:`qjax.parallel.train_concurrently`: each ensemble's
+    result is the one it has alone).
 
     Returns:
         ``(agents, summary, returns)``: the stacked actors; per ``f_train`` label the
@@ -319,31 +322,35 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
             :func:`recipe_config`.
         progress: the trainer's progress bar while training.
         log: called with a one-line note before each ensemble that trains (e.g. ``print``).
+        workers: concurrent ensembles (default :func:`qjax.parallel.default_workers`).
     """
-    from qjax.agents import load_agent, train, validate_seeds
+    from qjax.agents import load_agent, validate_seeds
+    from qjax.parallel import train_concurrently
 
     seeds = validate_seeds(seeds)
+    cfgs = {f: recipe_config(recipe, f, episodes=episodes, train_shots=train_shots,
+                             episode_seconds=episode_seconds, train_backend=train_backend,
+                             ansatz=ansatz) for f in train_frequencies_hz}
+    complete = {f: _complete_on_disk(_run_dir(root, f), seeds) for f in train_frequencies_hz}
+    for f in train_frequencies_hz:
+        if log is not None and not complete[f]:
+            log(f"training {len(seeds)} agents at f_train = {frequency_label(f)} Hz "
+                f"({cfgs[f].episodes} episodes, recipe {recipe!r}, {train_backend} backend) "
+                f"-> {_run_dir(root, f)}")
+    order = sorted(train_frequencies_hz, key=lambda f: -f)
+    # resume only an existing run: the trainer writes run.json only for a fresh start
+    jobs = [{"config": cfgs[f], "seeds": seeds, "out_dir": _run_dir(root, f),
+             "resume": (_run_dir(root, f) / "run.json").exists(),
+             "progress": progress and not complete[f],
+             "desc": f"f_train {frequency_label(f)} Hz"} for f in order]
+    results = dict(zip(order, train_concurrently(jobs, workers=workers)))
     params, freqs, seed_col, solved_col = [], [], [], []
     summary, all_returns, actor = {}, {}, None
     for f in train_frequencies_hz:
-        cfg = recipe_config(recipe, f, episodes=episodes, train_shots=train_shots,
-                            episode_seconds=episode_seconds, train_backend=train_backend,
-                            ansatz=ansatz)
-        run_dir = _run_dir(root, f)
-        # resume only an existing run: the trainer writes run.json only for a fresh start
-        resume = (run_dir / "run.json").exists()
-        complete = _complete_on_disk(run_dir, seeds)
-        t0 = time.perf_counter()
-        if log is not None and not complete:
-            log(f"training {len(seeds)} agents at f_train = {frequency_label(f)} Hz "
-                f"({cfg.episodes} episodes, recipe {recipe!r}, {train_backend} backend) "
-                f"-> {run_dir}")
-        result = train(cfg, seeds, out_dir=run_dir, resume=resume,
-                       progress=progress and not complete)
-        trained_now = not complete
+        result, run_dir = results[f], _run_dir(root, f)
         summary[frequency_label(f)] = _training_summary(
-            result.returns, result.solved_episode, cfg.env_params.max_return,
-            time.perf_counter() - t0, trained_now)
+            result.returns, result.solved_episode, cfgs[f].env_params.max_return,
+            result.wall_time_s, not complete[f])
         all_returns[frequency_label(f)] = np.asarray(result.returns)
         for s in seeds:
             ck = load_agent(run_dir, s)
