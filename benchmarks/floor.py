@@ -157,7 +157,35 @@ def bench_model(model: str, config: TrainConfig, seeds: list[int], rates: dict,
         "floor": floor, "floor_s": floor_s, "wall_over_floor": r.wall_time_s / floor_s,
         "shape_floor_s": shape_floor_s,
         "run_over_floor": (run_s + r.wall_time_s - r.chunk_time_s) / floor_s,
-    }
+    }, r
+
+
+def concurrent_study(args, seeds: list[int], alone: dict) -> dict:
+    """The study again with its models trained at once
+    (:func:`qjax.parallel.train_concurrently`, the longest first as the ensemble CLI runs
+    them; compiled programs come from the persistent cache the first pass filled): wall
+    time, each model's own wall, and whether every result equals the one-at-a-time run's."""
+    from experiments.ensemble import LONGEST_FIRST
+    from qjax.parallel import default_workers, train_concurrently
+
+    order = sorted(alone, key=LONGEST_FIRST.index)
+    jobs = [{"config": study_config(m, args.episodes), "seeds": seeds, "progress": False,
+             "chunk_episodes": args.chunk} for m in order]
+    workers = args.jobs or default_workers()
+    t0 = time.perf_counter()
+    got = dict(zip(order, train_concurrently(jobs, workers=workers)))
+    wall = time.perf_counter() - t0
+
+    def same(a, b):
+        leaves = zip(jax.tree.leaves((a.actor_params, a.critic_params)),
+                     jax.tree.leaves((b.actor_params, b.critic_params)))
+        return (np.array_equal(a.returns, b.returns, equal_nan=True)
+                and np.array_equal(a.solved_episode, b.solved_episode)
+                and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in leaves))
+
+    return {"workers": workers, "wall_s": wall,
+            "per_model_wall_s": {m: round(got[m].wall_time_s, 1) for m in order},
+            "identical": all(same(got[m], alone[m]) for m in order)}
 
 
 def study_config(model: str, episodes: int) -> TrainConfig:
@@ -172,6 +200,9 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=int, default=1500)
     p.add_argument("--models", nargs="+", default=list(MODEL_NAMES), choices=MODEL_NAMES)
     p.add_argument("--chunk", type=int, default=25)
+    p.add_argument("--jobs", type=int, default=None,
+                   help="threads of the concurrent study pass (default: the CPU cores; 1: "
+                        "skip that pass)")
     p.add_argument("--table", type=Path, default=None,
                    help="print the README table of a floor.json written earlier, and stop")
     args = p.parse_args(argv)
@@ -196,10 +227,10 @@ def main(argv=None) -> dict:
           f"{rates['block_matmul_gflops']:.1f}, mat-vec {rates['matvec_gflops']:.1f}), exact circuits "
           f"{rates['circuits_per_s']:.3g}/s, loop iteration "
           f"{rates['loop_iteration_s'] * 1e6:.2f} us")
-    rows = {}
+    rows, results = {}, {}
     for model in args.models:
-        row = bench_model(model, study_config(model, args.episodes), seeds, rates, clock,
-                          args.chunk, repeats)
+        row, results[model] = bench_model(model, study_config(model, args.episodes), seeds,
+                                          rates, clock, args.chunk, repeats)
         rows[model] = row
         print(f"[floor] {model}: {row['useful_agent_steps']:.3g} agent-steps, "
               f"{row['useful_flop']:.3g} FLOP; wall {row['wall_s']:.1f} s = compile "
@@ -210,10 +241,17 @@ def main(argv=None) -> dict:
               f"wall/floor {row['wall_over_floor']:.1f}x (without compile "
               f"{row['run_over_floor']:.1f}x)", file=sys.stdout, flush=True)
     total = time.perf_counter() - t0
-    print(f"[floor] study total {total:.1f} s (under the machine's current load)")
+    print(f"[floor] study total {total:.1f} s, one model after another (under the machine's "
+          "current load)")
     payload = {"benchmark": "floor", "quick": args.quick, "seeds": args.seeds,
                "episodes": args.episodes, "rates": rates, "models": rows,
                "study_wall_s": total}
+    if args.jobs != 1:
+        payload["concurrent"] = concurrent_study(args, seeds, results)
+        c = payload["concurrent"]
+        print(f"[floor] study on {c['workers']} threads (the ensemble CLI's way): wall "
+              f"{c['wall_s']:.1f} s (per model {c['per_model_wall_s']}); results equal the "
+              f"one-at-a-time runs bit for bit: {c['identical']}", flush=True)
     write_json(args.out, payload)
     print(markdown_table(payload))
     return payload
@@ -231,7 +269,15 @@ def markdown_table(payload: dict) -> str:
                     f"| {r['host_s']:.1f} | {r['achieved_gflops']:.1f} | {r['floor_s']:.1f} "
                     f"| {r['wall_over_floor']:.1f} | {r.get('shape_floor_s', float('nan')):.1f} |")
     rates = payload["rates"]
-    rows.append(f"\nStudy total {payload['study_wall_s']:.0f} s; rates: batched matmul "
+    if "concurrent" in payload:
+        c = payload["concurrent"]
+        rows.append(f"\nStudy with the models trained at once on {c['workers']} threads (the "
+                    f"ensemble CLI's way): **{c['wall_s']:.0f} s** (per model "
+                    + ", ".join(f"{m} {w:.0f} s" for m, w in c["per_model_wall_s"].items())
+                    + "); every result equal to the one-at-a-time runs bit for bit: "
+                    f"{'yes' if c['identical'] else 'NO'}.")
+    rows.append(f"\nStudy total {payload['study_wall_s']:.0f} s one model after another; "
+                "rates: batched matmul "
                 f"{rates['matmul_gflops']:.0f} GFLOP/s, "
                 f"{rates.get('block_matmul_gflops', float('nan')):.0f} GFLOP/s on 50-row blocks, "
                 f"mat-vec {rates.get('matvec_gflops', float('nan')):.1f} GFLOP/s, exact circuits "

@@ -118,8 +118,9 @@ def test_floor_quick(tmp_path):
     from benchmarks import floor
 
     out = tmp_path / "floor.json"
-    doc = floor.main(["--quick", "--models", "classical", "--out", str(out)])
+    doc = floor.main(["--quick", "--models", "classical", "hybrid_exact", "--out", str(out)])
     _load(out)
+    assert doc["concurrent"]["identical"] is True  # the models at once: the same results
     row = doc["models"]["classical"]
     fa = 2 * (3 * 128 + 128 * 256 + 256 * 2)
     fc = 2 * (3 * 128 + 128 * 256 + 256 * 1)
