@@ -11,7 +11,8 @@ qubits trained side by side, then run on fake-Adonis noise.
 For each preset (``NAME:N``: the preset on N qubits, :func:`qjax.models.ansatz.parse_spec`)
 and model (``hybrid_exact``: exact expectation, autodiff; ``hybrid_ps``: ``--shots``
 measurements per circuit with parameter-shift gradients) it trains the ensemble at 50 Hz
-with the hybrid model's tuned hyperparameters of ``experiments.ensemble`` (one trainer run
+with the preset's own learning rate (:data:`TUNED_LR`, both networks; the other
+hyperparameters those of ``experiments.ensemble``'s hybrid model; one trainer run
 directory per ensemble under ``<out>/runs``: an interrupted run resumes, a finished one is
 read back), then deploys every trained actor, with no parameter updates, at each
 ``--transfer-frequencies`` x ``--transfer-shots`` on ``IQMFakeAdonis`` noise: the paper's
@@ -24,6 +25,15 @@ is routed through QB3 by SWAPs, :meth:`qjax.quantum.Circuit.to_native`),
 Writes ``summary.json`` (every number), ``summary.md`` (the training table and the
 deployment table) and ``ansatz_scaling.png``; ``python -m experiments.docs
 --ansatz-scaling <out>`` copies them into the docs and the README.
+
+    python -m experiments.ansatz_scaling --tune [--ansatze ...] [--out runs/ansatz_scaling]
+
+runs the tuning procedure of ``docs/advantage.md`` for every preset (``hybrid_exact``,
+:data:`TUNING_SEEDS`, :data:`TUNING_EPISODES` episodes, tied learning rates
+:data:`TUNING_LR`, lowest mean episodes-to-solve with unsolved seeds counted at the cap):
+one ``experiments.sweep`` run per preset in ``<out>/tune/<preset>``, then prints the
+choices that :data:`TUNED_LR` holds. ``hybrid_ps`` uses the exact model's choice (as
+``experiments.ensemble`` does).
 """
 
 from __future__ import annotations
@@ -43,6 +53,15 @@ MODELS = ("hybrid_exact", "hybrid_ps")
 #: The default presets: 1 to 4 qubits.
 DEFAULT_ANSATZE = ("paper", "reupload", "hsiao:2", "hsiao:3", "hsiao:4", "skolik:2",
                    "skolik:3", "skolik:4")
+#: The tuning procedure (that of ``docs/advantage.md``): seeds disjoint from 0-49.
+TUNING_SEEDS = tuple(range(1000, 1016))
+TUNING_EPISODES = 1500
+TUNING_LR = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
+#: Result of ``python -m experiments.ansatz_scaling --tune`` (the choice per preset; the
+#: grid results are in each preset's ``tune/<preset>/sweep.json``).
+TUNED_LR = {"paper": 0.01, "reupload": 0.01, "hsiao:2": 0.01, "hsiao:3": 0.005, "hsiao:4": 0.005}
+
+
 def _names(kind, check):
     def parse(text):
         names = [n for n in text.split(",") if n]
@@ -95,6 +114,8 @@ def parse_args(argv=None):
                    default=10)
     p.add_argument("--out", type=Path, default=Path("runs/ansatz_scaling"))
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--tune", action="store_true",
+                   help="run the learning-rate tuning of each --ansatze preset instead")
     p.add_argument("--merge", type=Path, nargs="+", default=None, metavar="RUN_DIR",
                    help="train nothing: write the rows of these runs' summary.json together "
                         "into --out (runs split over several processes)")
@@ -126,8 +147,42 @@ def train_config(spec: str, model: str, args):
     from qjax.env import paper_frequency
 
     episodes = args.ps_episodes if model == "hybrid_ps" and args.ps_episodes else args.episodes
+    if spec not in TUNED_LR:
+        raise ValueError(f"no tuned learning rate for {spec!r} (tuned: {', '.join(TUNED_LR)});"
+                         f" run --tune --ansatze {spec} and add it to TUNED_LR")
+    hp = dict(TUNED[TUNED_FOR[model]], actor_lr=TUNED_LR[spec], critic_lr=TUNED_LR[spec])
     return TrainConfig(model=model, ansatz=spec, episodes=episodes, shots=args.shots,
-                       frequency_hz=paper_frequency(50.0), **TUNED[TUNED_FOR[model]])
+                       frequency_hz=paper_frequency(50.0), **hp)
+
+
+def tune_dir(out: Path, spec: str) -> Path:
+    return out / "tune" / spec.replace(":", "_q")
+
+
+def tune(args) -> dict:
+    """Run the tuning sweep of every ``--ansatze`` preset (a finished one is read back, an
+    interrupted one resumes); ``{preset: chosen lr}``."""
+    from experiments import sweep
+
+    chosen = {}
+    for spec in args.ansatze:
+        d = tune_dir(args.out, spec)
+        if not (d / "sweep.json").exists():
+            argv = ["--model", "hybrid_exact", "--ansatz", spec,
+                    "--seeds", ",".join(map(str, TUNING_SEEDS)),
+                    "--episodes", str(TUNING_EPISODES),
+                    "--grid", "lr=" + ",".join(map(str, TUNING_LR)), "--out", str(d)]
+            argv += ["--resume"] if (d / "checkpoints" / "run.json").exists() else []
+            argv += ["--no-progress"] if args.no_progress else []
+            if sweep.main(argv) != 0:
+                raise SystemExit(2)
+        rec = json.loads((d / "sweep.json").read_text())
+        chosen[spec] = rec["best"]["lr"]
+        print(f"[tune {spec}] lr {chosen[spec]} (mean episodes-to-solve capped "
+              f"{rec['best_summary']['mean_capped']:.1f}, solved "
+              f"{rec['best_summary']['n_solved']}/{rec['best_summary']['n']}); on edge: "
+              f"{rec['best_on_edge']['lr']}", flush=True)
+    return chosen
 
 
 def _solve_stats(se: np.ndarray) -> dict:
@@ -151,6 +206,7 @@ def run_one(spec: str, model: str, args) -> dict:
                 progress=not args.no_progress, desc=f"{spec} {model}")
     se = np.asarray(res.solved_episode)
     row = {"ansatz": spec, "model": model, **info(spec), "episodes": cfg.episodes,
+           "lr": cfg.actor_lr,
            **_solve_stats(se),
            "solved_episode": se.tolist(), "train_wall_s": round(res.wall_time_s, 1)}
     actor, _ = cfg.make_models()
@@ -209,14 +265,15 @@ def _fmt(m, s, digits=0):
 
 def tables(rows: list[dict], episodes: int) -> str:
     """The two markdown tables of ``summary.md`` (training, deployment)."""
-    intro = ("Training at 50 Hz; episodes to solve: mean ± standard error over the solved "
-             "seeds (cap: the episode cap of the ensemble).")
-    head_row = ("| ansatz | qubits | circuit params | model | cap | solved | episodes to solve "
-                "| train wall (s) |")
-    lines = [intro, "", head_row, "|---|---|---|---|---|---|---|---|"]
+    intro = ("Training at 50 Hz with each preset's tuned learning rate (lr, both networks); "
+             "episodes to solve: mean ± standard error over the solved seeds (cap: the "
+             "episode cap of the ensemble).")
+    head_row = ("| ansatz | qubits | circuit params | model | lr | cap | solved | episodes to "
+                "solve | train wall (s) |")
+    lines = [intro, "", head_row, "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['ansatz']} | {r['qubits']} | {r['circuit_parameters']} | "
-                     f"{r['model']} | {r['episodes']} | {r['solved']}/{r['seeds']} | "
+                     f"{r['model']} | {r['lr']:g} | {r['episodes']} | {r['solved']}/{r['seeds']} | "
                      f"{_fmt(r['episodes_to_solve_mean'], r['episodes_to_solve_sem'])} | "
                      f"{r['train_wall_s']:.0f} |")
     if rows and "transfer" in rows[0]:
@@ -290,6 +347,9 @@ def merge(run_dirs: list[Path]) -> list[dict]:
 
 def main(argv=None):
     args = parse_args(argv)
+    if args.tune:
+        print("TUNED_LR =", tune(args))
+        return
     rows = merge(args.merge) if args.merge else run(args)
     if args.merge:
         write(rows, args.out, args.episodes)

@@ -16,7 +16,11 @@ def test_plan_orders_by_qubits_and_limits_parameter_shift():
     default = ansatz_scaling.parse_args([])
     assert len(default.seeds) == 50 and default.transfer_shots == [128, 256, 512, 1024]
     assert {ansatz_scaling.info(a)["qubits"] for a in default.ansatze} == {1, 2, 3, 4}
-    assert ansatz_scaling.train_config("hsiao:2", "hybrid_ps", default).shots == 1024
+    cfg = ansatz_scaling.train_config("hsiao:2", "hybrid_ps", default)
+    assert cfg.shots == 1024  # the exact model's tuned lr, for both networks
+    assert cfg.actor_lr == cfg.critic_lr == ansatz_scaling.TUNED_LR["hsiao:2"]
+    with pytest.raises(ValueError, match="no tuned learning rate for 'hsiao:5'"):
+        ansatz_scaling.train_config("hsiao:5", "hybrid_exact", default)
 
 
 @pytest.mark.parametrize("argv", [["--ansatze", "hsiao:9"], ["--ansatze", "nope"],
@@ -33,11 +37,11 @@ def test_tables_show_every_row_and_cell():
          "mean_s": [[1.0, 2.0], [3.0, 4.5]], "sem_s": [[0.1, 0.2], [0.3, 0.4]],
          "full_seconds": [10.0, 10.0]}
     rows = [{"ansatz": "hsiao:2", "model": "hybrid_exact", "qubits": 2,
-             "circuit_parameters": 6, "episodes": 500, "seeds": 3, "solved": 2,
+             "circuit_parameters": 6, "lr": 0.01, "episodes": 500, "seeds": 3, "solved": 2,
              "episodes_to_solve_mean": 120.4, "episodes_to_solve_sem": 10.2,
              "train_wall_s": 12.0, "transfer": t}]
     md = ansatz_scaling.tables(rows, 500)
-    assert "| hsiao:2 | 2 | 6 | hybrid_exact | 500 | 2/3 | 120 ± 10 | 12 |" in md
+    assert "| hsiao:2 | 2 | 6 | hybrid_exact | 0.01 | 500 | 2/3 | 120 ± 10 | 12 |" in md
     assert "| hsiao:2 | hybrid_exact | 1.00 ± 0.10 | 2.00 ± 0.20 | 3.00 ± 0.30 | 4.50 ± 0.40 |" in md
     assert "50 Hz, 128 | 50 Hz, 1024 | 100 Hz, 128 | 100 Hz, 1024" in md
 
