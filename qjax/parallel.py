@@ -37,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -62,6 +63,7 @@ __all__ = [
     "train_concurrently",
     "train_distributed",
     "train_sharded",
+    "train_split",
     "trim",
 ]
 
@@ -378,6 +380,58 @@ def train_concurrently(jobs: Sequence[dict], *, workers: int | None = None) -> l
     if errors:  # the error that stopped the others, not their TrainingStopped
         raise next((e for e in errors if not isinstance(e, TrainingStopped)), errors[0])
     return [f.result() for f in futures]
+
+
+def train_split(config, seeds: Sequence[int], *, parts: int, workers: int | None = None,
+                out_dir=None, **train_kwargs):
+    """Train ``seeds`` as ``parts`` separate batches of consecutive seeds, at once
+    (:func:`train_concurrently`), and join the results in seed order.
+
+    Faster than one batch where one batch's episode loop keeps a single core busy, but
+    *not* bit for bit the one-batch run: an agent's float rounding depends on which agents
+    share its batch (XLA compiles other kernels for other batch shapes and episode
+    lengths), and an RL run amplifies the last bit into a different learning curve
+    (measured: trained as a batch of 25, 17 of the first 25 classical seeds of the default
+    study leave the 50-agent run's returns by episode 200). The distribution of results over seeds is the same
+    (``python -m benchmarks.floor --split`` compares them); the split is part of the run:
+    with ``out_dir`` each part has its own run directory ``out_dir/part_<k>`` recording
+    its seeds, and a resumed run must use the same ``parts``.
+
+    Returns:
+        ``qjax.agents.EnsembleResult`` for exactly ``seeds`` (``state`` None,
+        ``episodes_run`` the longest part's, ``wall_time_s`` the whole call's).
+    """
+    from pathlib import Path
+
+    from qjax.agents import validate_seeds
+    from qjax.agents.train import CollapseDiagnostics
+
+    seeds = validate_seeds(seeds)
+    parts = validate.integer(parts, "parts", lo=1, hi=len(seeds))
+    blocks = [list(b) for b in np.array_split(np.asarray(seeds), parts)]
+    if "stop" in train_kwargs:
+        raise ValueError("'stop' is set by train_concurrently")
+    jobs = [dict(train_kwargs, config=config, seeds=[int(s) for s in b],
+                 **({"out_dir": Path(out_dir) / f"part_{k}"} if out_dir is not None else {}))
+            for k, b in enumerate(blocks)]
+    t0 = time.perf_counter()
+    results = train_concurrently(jobs, workers=workers)
+
+    def cat(*xs):
+        return np.concatenate([np.asarray(x) for x in xs])
+
+    diags = [r.diagnostics for r in results]
+    return dataclasses.replace(
+        results[0], seeds=cat(*(r.seeds for r in results)),
+        returns=cat(*(r.returns for r in results)),
+        solved_episode=cat(*(r.solved_episode for r in results)),
+        actor_params=jax.tree.map(cat, *(r.actor_params for r in results)),
+        critic_params=jax.tree.map(cat, *(r.critic_params for r in results)),
+        episodes_run=max(r.episodes_run for r in results),
+        wall_time_s=time.perf_counter() - t0, state=None,
+        diagnostics=(CollapseDiagnostics(*(cat(*f) for f in zip(*diags)))
+                     if all(d is not None for d in diags) else None),
+        chunk_time_s=max(r.chunk_time_s for r in results))
 
 
 # ------------------------------------------------------------------ multi-process setup

@@ -119,6 +119,12 @@ def verify_manifest(d) -> str | None:
     return None
 
 
+#: Orbax's checkpointers are not safe to run from two threads at once (concurrent saves of
+#: different run directories lose each other's temporary files): every orbax call of this
+#: module holds this lock (runs on other threads: :func:`qjax.parallel.train_concurrently`).
+_ORBAX = threading.RLock()
+
+
 @contextlib.contextmanager
 def _finish_before_interrupt():
     """Hold a SIGINT (Ctrl-C) that arrives during a save until the save is complete, then
@@ -178,7 +184,7 @@ def agent_dir(out_dir, seed: int) -> Path:
 def save_checkpoint(out_dir, *, seed: int, config: TrainConfig, actor_params, critic_params,
                     solved_episode: int) -> Path:
     """Write ``agents/seed_<seed>/`` under ``out_dir`` (overwriting it); returns its path."""
-    with _finish_before_interrupt():
+    with _ORBAX, _finish_before_interrupt():
         d = agent_dir(out_dir, seed)
         if d.exists():
             shutil.rmtree(d)
@@ -223,7 +229,8 @@ def load_agent(out_dir, seed: int) -> AgentCheckpoint:
                               f"{e}") from e
     try:
         meta = json.loads((d / "meta.json").read_text())
-        params = ocp.StandardCheckpointer().restore(d / "params")
+        with _ORBAX:
+            params = ocp.StandardCheckpointer().restore(d / "params")
     except Exception as e:
         raise CheckpointError(f"checkpoint {d} is corrupted or unreadable: "
                               f"{type(e).__name__}: {e}") from e
@@ -398,7 +405,7 @@ def save_chunk(out_dir, state, returns: np.ndarray, saved: np.ndarray) -> None:
     arrays = {f"leaf_{i:04d}": np.asarray(x) for i, x in enumerate(leaves)}
     arrays["returns"] = np.asarray(returns)
     arrays["saved"] = np.asarray(saved)
-    with _finish_before_interrupt():
+    with _ORBAX, _finish_before_interrupt():
         mngr = _manager(out_dir)
         mngr.save(episodes, args=ocp.args.Composite(
             arrays=ocp.args.StandardSave(arrays),
@@ -454,8 +461,13 @@ def restore_chunk(out_dir, template_state):
     if step is None:
         return None
     leaves, treedef = jax.tree.flatten(template_state)
-    n = len(leaves)
     where = state_dir / str(step)
+    with _ORBAX:
+        return _restore_step(out_dir, step, where, leaves, treedef, template_state, d)
+
+
+def _restore_step(out_dir, step, where, leaves, treedef, template_state, d):
+    n = len(leaves)
     mngr = _manager(out_dir)
     try:
         meta = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]

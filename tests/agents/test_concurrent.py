@@ -84,3 +84,24 @@ def test_a_set_stop_event_stops_a_run_after_its_checkpoint(tmp_path):
 def test_bad_jobs_are_refused(job, message):
     with pytest.raises(ValueError, match=message):
         parallel.train_concurrently([job])
+
+
+def test_split_run_joins_its_parts_in_seed_order(tmp_path):
+    seeds = [3, 1, 4, 0, 2]
+    got = parallel.train_split(EXACT, seeds, parts=2, workers=2, progress=False,
+                               chunk_episodes=4, out_dir=tmp_path / "split")
+    first, second = (train(EXACT, b, progress=False, chunk_episodes=4)
+                     for b in ([3, 1, 4], [0, 2]))
+    np.testing.assert_array_equal(got.seeds, seeds)
+    np.testing.assert_array_equal(got.returns, np.concatenate([first.returns, second.returns]))
+    np.testing.assert_array_equal(got.solved_episode,
+                                  np.concatenate([first.solved_episode, second.solved_episode]))
+    for x, a, b in zip(jax.tree.leaves(got.actor_params), jax.tree.leaves(first.actor_params),
+                       jax.tree.leaves(second.actor_params)):
+        np.testing.assert_array_equal(x, np.concatenate([a, b]))
+    np.testing.assert_array_equal(got.diagnostics.theta, np.concatenate(
+        [first.diagnostics.theta, second.diagnostics.theta]))
+    assert [ckpt_mod.run_status(tmp_path / "split" / f"part_{k}").complete
+            for k in (0, 1)] == [True, True]
+    with pytest.raises(ValueError, match=r"parts must be an integer in \[1, 5\], got 6"):
+        parallel.train_split(EXACT, seeds, parts=6)
