@@ -160,6 +160,41 @@ def bench_model(model: str, config: TrainConfig, seeds: list[int], rates: dict,
     }, r
 
 
+def permutation_p(a: np.ndarray, b: np.ndarray, *, n: int = 10_000, seed: int = 0) -> float:
+    """Two-sided permutation p-value of the difference of the means of ``a`` and ``b``
+    (``n`` random relabellings, fixed seed; the observed labelling counted once)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    both, k = np.concatenate([a, b]), a.size
+    observed = abs(a.mean() - b.mean())
+    rng = np.random.default_rng(seed)
+    hits = sum(abs(p[:k].mean() - p[k:].mean()) >= observed - 1e-12
+               for p in (rng.permutation(both) for _ in range(n)))
+    return (hits + 1) / (n + 1)
+
+
+def split_study(args, seeds: list[int], one_batch: dict) -> dict:
+    """Each model again as ``--split`` batches of consecutive seeds trained at once
+    (:func:`qjax.parallel.train_split`), one model after another: its wall time, and its
+    episodes-to-solve distribution (unsolved seeds at the cap) against the one-batch run's
+    (a permutation test of the means; the per-seed numbers differ, the float rounding
+    depending on the batch)."""
+    from qjax.parallel import train_split
+
+    out, t0 = {}, time.perf_counter()
+    for m, ref in one_batch.items():
+        r = train_split(study_config(m, args.episodes), seeds, parts=args.split,
+                        workers=args.jobs, progress=False, chunk_episodes=args.chunk)
+        got, want = r.episodes_to_solve(unsolved_as=args.episodes), \
+            ref.episodes_to_solve(unsolved_as=args.episodes)
+        out[m] = {"wall_s": r.wall_time_s, "solved": int((r.solved_episode >= 0).sum()),
+                  "solved_one_batch": int((ref.solved_episode >= 0).sum()),
+                  "mean_capped": float(got.mean()), "mean_capped_one_batch": float(want.mean()),
+                  "p_value": permutation_p(got, want),
+                  "identical_seeds": int(sum(np.array_equal(x, y, equal_nan=True)
+                                             for x, y in zip(r.returns, ref.returns)))}
+    return {"parts": args.split, "wall_s": time.perf_counter() - t0, "models": out}
+
+
 def concurrent_study(args, seeds: list[int], alone: dict) -> dict:
     """The study again with its models trained at once
     (:func:`qjax.parallel.train_concurrently`, the longest first as the ensemble CLI runs
@@ -203,6 +238,9 @@ def main(argv=None) -> dict:
     p.add_argument("--jobs", type=int, default=None,
                    help="threads of the concurrent study pass (default: the CPU cores; 1: "
                         "skip that pass)")
+    p.add_argument("--split", type=int, default=0, metavar="N",
+                   help="also train each model as N concurrent batches of its seeds and "
+                        "compare its results' distribution with the one-batch run's")
     p.add_argument("--table", type=Path, default=None,
                    help="print the README table of a floor.json written earlier, and stop")
     args = p.parse_args(argv)
@@ -246,6 +284,16 @@ def main(argv=None) -> dict:
     payload = {"benchmark": "floor", "quick": args.quick, "seeds": args.seeds,
                "episodes": args.episodes, "rates": rates, "models": rows,
                "study_wall_s": total}
+    if args.split:
+        payload["split"] = split_study(args, seeds, results)
+        for m, r in payload["split"]["models"].items():
+            print(f"[floor] {m} as {args.split} concurrent batches: wall {r['wall_s']:.1f} s; "
+                  f"solved {r['solved']}/{len(seeds)} (one batch {r['solved_one_batch']}); "
+                  f"mean episodes-to-solve, unsolved at the cap, {r['mean_capped']:.1f} vs "
+                  f"{r['mean_capped_one_batch']:.1f}: permutation p = {r['p_value']:.2f}; "
+                  f"seeds bit-identical to one batch: {r['identical_seeds']}", flush=True)
+        print(f"[floor] study as {args.split} concurrent batches per model: "
+              f"{payload['split']['wall_s']:.1f} s", flush=True)
     if args.jobs != 1:
         payload["concurrent"] = concurrent_study(args, seeds, results)
         c = payload["concurrent"]
@@ -276,6 +324,18 @@ def markdown_table(payload: dict) -> str:
                     + ", ".join(f"{m} {w:.0f} s" for m, w in c["per_model_wall_s"].items())
                     + "); every result equal to the one-at-a-time runs bit for bit: "
                     f"{'yes' if c['identical'] else 'NO'}.")
+    if "split" in payload:
+        sp = payload["split"]
+        rows.append(f"\nEach model as {sp['parts']} concurrent batches of its seeds "
+                    "(`--split`; not bit for bit one batch: the rounding depends on the batch), "
+                    f"one model after another: study **{sp['wall_s']:.0f} s**.\n\n"
+                    "| model | wall s | solved | mean episodes-to-solve (unsolved at the cap) "
+                    "| one batch | permutation p | seeds bit-identical |\n"
+                    "| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+        for m, r in sp["models"].items():
+            rows.append(f"| {m} | {r['wall_s']:.1f} | {r['solved']} ({r['solved_one_batch']}) "
+                        f"| {r['mean_capped']:.1f} | {r['mean_capped_one_batch']:.1f} "
+                        f"| {r['p_value']:.2f} | {r['identical_seeds']} |")
     rows.append(f"\nStudy total {payload['study_wall_s']:.0f} s one model after another; "
                 "rates: batched matmul "
                 f"{rates['matmul_gflops']:.0f} GFLOP/s, "

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import sys
 
+import numpy as np
 import pytest
 
 from benchmarks import circuit_speed, ensemble_vs_paper_loop, env_speed, scaling
@@ -118,9 +119,12 @@ def test_floor_quick(tmp_path):
     from benchmarks import floor
 
     out = tmp_path / "floor.json"
-    doc = floor.main(["--quick", "--models", "classical", "hybrid_exact", "--out", str(out)])
+    doc = floor.main(["--quick", "--models", "classical", "hybrid_exact", "--split", "2",
+                      "--out", str(out)])
     _load(out)
     assert doc["concurrent"]["identical"] is True  # the models at once: the same results
+    assert set(doc["split"]["models"]) == {"classical", "hybrid_exact"}
+    assert "concurrent batches of its seeds" in floor.markdown_table(doc)
     row = doc["models"]["classical"]
     fa = 2 * (3 * 128 + 128 * 256 + 256 * 2)
     fc = 2 * (3 * 128 + 128 * 256 + 256 * 1)
@@ -129,3 +133,19 @@ def test_floor_quick(tmp_path):
     parts = row["compile_s"] + row["rollout_s"] + row["update_s"] + row["host_s"]
     assert parts >= 0.99 * row["wall_s"]  # the split covers the whole wall time
     assert doc["rates"]["matmul_gflops"] > 0 and row["wall_over_floor"] > 1
+
+
+def test_permutation_p_matches_exact_enumeration():
+    """The floor benchmark's permutation test against the exact p-value of every relabelling
+    (5 sigma of the Monte-Carlo estimate)."""
+    import itertools
+
+    from benchmarks.floor import permutation_p
+
+    a, b = np.array([1.0, 2.0, 3.0, 7.0]), np.array([4.0, 5.0, 6.0, 9.0, 8.0])
+    both, obs = np.concatenate([a, b]), abs(a.mean() - b.mean())
+    splits = list(itertools.combinations(range(9), 4))
+    exact = np.mean([abs(both[list(c)].mean() - np.delete(both, c).mean()) >= obs - 1e-12
+                     for c in splits])
+    n = 10_000
+    assert abs(permutation_p(a, b, n=n) - exact) <= 5 * np.sqrt(exact * (1 - exact) / n) + 1 / n
