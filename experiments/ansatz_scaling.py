@@ -59,7 +59,8 @@ TUNING_EPISODES = 1500
 TUNING_LR = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 #: Result of ``python -m experiments.ansatz_scaling --tune`` (the choice per preset; the
 #: grid results are in each preset's ``tune/<preset>/sweep.json``).
-TUNED_LR = {"paper": 0.01, "reupload": 0.01, "hsiao:2": 0.01, "hsiao:3": 0.005, "hsiao:4": 0.005}
+TUNED_LR = {"paper": 0.01, "reupload": 0.01, "hsiao:2": 0.01, "hsiao:3": 0.005, "hsiao:4": 0.005,
+            "skolik:2": 0.01}
 
 
 def _names(kind, check):

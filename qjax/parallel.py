@@ -284,8 +284,10 @@ def train_distributed(config, seeds: Sequence[int], *, n_local_devices: int | No
     that every process returns the full result, in seed order. No collective runs during
     training. In a single process this is :func:`train_sharded` over the local devices.
 
-    Per-seed ``returns`` and ``solved_episode`` equal a single-process run's (the
-    trainer's results for an agent do not depend on which other agents share its batch).
+    Each process's batch holds only its share of the seeds, so, as with
+    :func:`train_split`, a long run's per-seed results follow the single-process run's
+    distribution but not its every bit (an agent's rounding depends on which agents share
+    its batch); short runs agree exactly (``tests/test_parallel.py``).
 
     Returns:
         ``qjax.agents.EnsembleResult`` (``state`` is None; ``episodes_run`` is the maximum
