@@ -57,10 +57,11 @@ DEFAULT_ANSATZE = ("paper", "reupload", "hsiao:2", "hsiao:3", "hsiao:4", "skolik
 TUNING_SEEDS = tuple(range(1000, 1016))
 TUNING_EPISODES = 1500
 TUNING_LR = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
-#: Result of ``python -m experiments.ansatz_scaling --tune`` (the choice per preset; the
-#: grid results are in each preset's ``tune/<preset>/sweep.json``).
+#: Result of ``python -m experiments.ansatz_scaling --tune``: the choice per preset, or the
+#: leader of a sweep not run to its end (the tuning table of ``summary.md`` says which; the
+#: grid results are in each preset's ``tune/<preset>/``).
 TUNED_LR = {"paper": 0.01, "reupload": 0.01, "hsiao:2": 0.01, "hsiao:3": 0.005, "hsiao:4": 0.005,
-            "skolik:2": 0.01}
+            "skolik:2": 0.01, "skolik:4": 0.01}
 
 
 def _names(kind, check):
@@ -295,6 +296,36 @@ def tables(rows: list[dict], episodes: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def tuning_table(out: Path, specs: list[str]) -> str:
+    """The learning-rate tuning of each preset from ``<out>/tune/<preset>``: the finished
+    sweep's choice (``sweep.json``) or, for a sweep stopped early, its leader when last
+    read (``sweep_status.json`` of ``experiments.sweep --status``); ``""`` if none."""
+    lines = []
+    for spec in specs:
+        d = tune_dir(out, spec)
+        if (d / "sweep.json").exists():
+            rec = json.loads((d / "sweep.json").read_text())
+            b = rec["best_summary"]
+            lines.append(f"| {spec} | {TUNED_LR.get(spec, '-')} | {b['lr']:g} | "
+                         f"{b['n_solved']}/{b['n']} | {b['mean_capped']:.0f} | "
+                         f"{'yes' if rec['best_on_edge']['lr'] else 'no'} | complete |")
+        elif (d / "sweep_status.json").exists():
+            st = json.loads((d / "sweep_status.json").read_text())
+            lead = next(p for p in st["points"] if p["lr"] == st["leader"]["lr"])
+            lines.append(f"| {spec} | {TUNED_LR.get(spec, '-')} | {st['leader']['lr']:g} | "
+                         f"{lead['n_solved']}/{lead['n']} | {lead['lo']:.0f}-{lead['hi']:.0f} | "
+                         f"- | stopped at episode {st['episodes_done']} of {st['episodes']} "
+                         f"(leader, {'decided' if st['decided'] else 'undecided'}) |")
+    if not lines:
+        return ""
+    return ("Learning-rate tuning (the procedure of docs/advantage.md: hybrid_exact, seeds "
+            f"{TUNING_SEEDS[0]}-{TUNING_SEEDS[-1]}, {TUNING_EPISODES} episodes, lr in "
+            f"{{{', '.join(f'{x:g}' for x in TUNING_LR)}}}; mean episodes-to-solve with "
+            "unsolved seeds at the cap, a range while the sweep is unfinished):\n\n"
+            "| ansatz | lr used | sweep's choice | solved | mean episodes (capped) | on edge "
+            "| sweep |\n|---|---|---|---|---|---|---|\n" + "\n".join(lines) + "\n")
+
+
 def write(rows, out: Path, episodes: int) -> None:
     import matplotlib
 
@@ -304,7 +335,8 @@ def write(rows, out: Path, episodes: int) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps({"rows": rows},
                                                  indent=1))
-    (out / "summary.md").write_text(tables(rows, episodes))
+    tuning = tuning_table(out, list(dict.fromkeys(r["ansatz"] for r in rows)))
+    (out / "summary.md").write_text(tables(rows, episodes) + ("\n" + tuning if tuning else ""))
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
     for i, r in enumerate(rows):
         se = np.asarray(r["solved_episode"], float)
