@@ -200,17 +200,22 @@ def run_one(spec: str, model: str, args) -> dict:
     import jax
 
     from qjax.agents import train
+    from qjax.agents.checkpoint import run_status
     from qjax.transfer import AgentBatch, run_transfer
 
     cfg = train_config(spec, model, args)
     run_dir = args.out / "runs" / f"{spec.replace(':', '_q')}_{model}"
+    finished = (run_dir / "run.json").exists() and (
+        (st := run_status(run_dir)) is not None and st.complete)
     res = train(cfg, args.seeds, out_dir=run_dir, resume=(run_dir / "run.json").exists(),
                 progress=not args.no_progress, desc=f"{spec} {model}")
     se = np.asarray(res.solved_episode)
     row = {"ansatz": spec, "model": model, **info(spec), "episodes": cfg.episodes,
            "lr": cfg.actor_lr,
            **_solve_stats(se),
-           "solved_episode": se.tolist(), "train_wall_s": round(res.wall_time_s, 1)}
+           "solved_episode": se.tolist(),
+           # this call's wall time: the training's, or only the read-back of a finished run
+           "train_wall_s": round(res.wall_time_s, 1), "trained_now": not finished}
     actor, _ = cfg.make_models()
     agents = AgentBatch(actor=actor, actor_params=res.actor_params,
                         train_frequency_hz=np.full(se.size, cfg.frequency_hz),
@@ -271,13 +276,12 @@ def tables(rows: list[dict], episodes: int) -> str:
              "episodes to solve: mean ± standard error over the solved seeds (cap: the "
              "episode cap of the ensemble).")
     head_row = ("| ansatz | qubits | circuit params | model | lr | cap | solved | episodes to "
-                "solve | train wall (s) |")
-    lines = [intro, "", head_row, "|---|---|---|---|---|---|---|---|---|"]
+                "solve |")
+    lines = [intro, "", head_row, "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['ansatz']} | {r['qubits']} | {r['circuit_parameters']} | "
                      f"{r['model']} | {r['lr']:g} | {r['episodes']} | {r['solved']}/{r['seeds']} | "
-                     f"{_fmt(r['episodes_to_solve_mean'], r['episodes_to_solve_sem'])} | "
-                     f"{r['train_wall_s']:.0f} |")
+                     f"{_fmt(r['episodes_to_solve_mean'], r['episodes_to_solve_sem'])} |")
     if rows and "transfer" in rows[0]:
         t0 = rows[0]["transfer"]
         cols = [(i, j) for i in range(len(t0["frequencies_hz"]))

@@ -41,7 +41,7 @@ def test_tables_show_every_row_and_cell():
              "episodes_to_solve_mean": 120.4, "episodes_to_solve_sem": 10.2,
              "train_wall_s": 12.0, "transfer": t}]
     md = ansatz_scaling.tables(rows, 500)
-    assert "| hsiao:2 | 2 | 6 | hybrid_exact | 0.01 | 500 | 2/3 | 120 ± 10 | 12 |" in md
+    assert "| hsiao:2 | 2 | 6 | hybrid_exact | 0.01 | 500 | 2/3 | 120 ± 10 |" in md
     assert "| hsiao:2 | hybrid_exact | 1.00 ± 0.10 | 2.00 ± 0.20 | 3.00 ± 0.30 | 4.50 ± 0.40 |" in md
     assert "50 Hz, 128 | 50 Hz, 1024 | 100 Hz, 128 | 100 Hz, 1024" in md
 
