@@ -61,7 +61,7 @@ TUNING_LR = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 #: leader of a sweep not run to its end (the tuning table of ``summary.md`` says which; the
 #: grid results are in each preset's ``tune/<preset>/``).
 TUNED_LR = {"paper": 0.01, "reupload": 0.01, "hsiao:2": 0.01, "hsiao:3": 0.005, "hsiao:4": 0.005,
-            "skolik:2": 0.01, "skolik:4": 0.01}
+            "skolik:2": 0.01, "skolik:3": 0.005, "skolik:4": 0.01}
 
 
 def _names(kind, check):
