@@ -287,10 +287,11 @@ def tables(rows: list[dict], episodes: int) -> str:
         cols = [(i, j) for i in range(len(t0["frequencies_hz"]))
                 for j in range(len(t0["shots"]))]
         head = " | ".join(f"{t0['frequencies_hz'][i]:g} Hz, {t0['shots'][j]}" for i, j in cols)
-        full = ", ".join(f"{s:g}" for s in t0["full_seconds"])
+        full = ", ".join(f"{s:g} s at {f:g} Hz"
+                         for s, f in zip(t0["full_seconds"], t0["frequencies_hz"]))
         note = ("Deployed on IQMFakeAdonis noise (unmitigated): balancing duration (s), mean "
                 f"± standard error over agents of {t0['episodes_per_agent']} episodes each; a "
-                f"full episode is {full} s. Columns: inference frequency, shots per circuit.")
+                f"full episode is {full}. Columns: inference frequency, shots per circuit.")
         lines += ["", note, "", f"| ansatz | model | {head} |", "|---|---|" + "---|" * len(cols)]
         for r in rows:
             t = r["transfer"]
@@ -341,13 +342,14 @@ def write(rows, out: Path, episodes: int) -> None:
                                                  indent=1))
     tuning = tuning_table(out, list(dict.fromkeys(r["ansatz"] for r in rows)))
     (out / "summary.md").write_text(tables(rows, episodes) + ("\n" + tuning if tuning else ""))
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 4.5))
     for i, r in enumerate(rows):
         se = np.asarray(r["solved_episode"], float)
         y = np.where(se > 0, se, r["episodes"])
         jitter = np.linspace(-0.2, 0.2, y.size) if y.size > 1 else 0.0
         ax.scatter(np.full(y.shape, i) + jitter, y, s=6, c=np.where(se > 0, "C0", "C3"))
-    ax.set_xticks(range(len(rows)), [f"{r['ansatz']}\n{r['model'].split('_')[1]}"
+    ax.set_xticks(range(len(rows)), [f"{r['ansatz']} {r['model'].split('_')[1]}\n"
+                                     f"{r['circuit_parameters']} params"
                                      for r in rows], fontsize=7, rotation=90)
     ax.set_xlim(-0.5, len(rows) - 0.5)
     ax.set_ylabel("episodes to solve (red: unsolved at cap)")
@@ -362,7 +364,7 @@ def write(rows, out: Path, episodes: int) -> None:
     bx.set_xlabel("shots per circuit (solid: 50 Hz, dashed: 100 Hz)")
     bx.set_ylabel("mean balancing duration (s)")
     bx.set_title("deployed on IQMFakeAdonis noise", fontsize=9)
-    bx.legend(fontsize=6, ncol=2)
+    bx.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(out / "ansatz_scaling.png", dpi=120)
     plt.close(fig)
