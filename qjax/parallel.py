@@ -344,6 +344,7 @@ def train_concurrently(jobs: Sequence[dict], *, workers: int | None = None) -> l
     Returns:
         The ``EnsembleResult`` of each job, in ``jobs`` order.
     """
+    import signal
     import threading
     from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
@@ -369,12 +370,24 @@ def train_concurrently(jobs: Sequence[dict], *, workers: int | None = None) -> l
     pool = ThreadPoolExecutor(max_workers=min(workers, len(jobs)) or 1,
                               thread_name_prefix="qjax-train")
     futures = [pool.submit(run, j) for j in jobs]
+    # Ctrl-C raises KeyboardInterrupt in the main thread while the jobs run, even where the
+    # process started with SIGINT ignored (as a lone run's checkpoint saves take it too);
+    # the main thread waits in short slices, so a signal the OS delivered to a worker
+    # thread is acted on within one slice
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler) if main else None
     try:
-        wait(futures, return_when=FIRST_EXCEPTION)
+        while True:
+            done, pending = wait(futures, timeout=0.1, return_when=FIRST_EXCEPTION)
+            if not pending or any(f.exception() is not None for f in done):
+                break
     except BaseException:  # the caller was interrupted: stop the jobs, then re-raise
         stop.set()
         pool.shutdown(wait=True, cancel_futures=True)
         raise
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
     if any(f.done() and f.exception() is not None for f in futures):
         stop.set()
     pool.shutdown(wait=True, cancel_futures=True)
