@@ -358,7 +358,7 @@ def write(rows, out: Path, episodes: int) -> None:
         t = r["transfer"]
         for i, f in enumerate(t["frequencies_hz"]):
             bx.plot(t["shots"], t["mean_s"][i], marker="o" if i == 0 else "s",
-                    ls="-" if i == 0 else "--", color=f"C{k % 10}", ms=3,
+                    ls="-" if i == 0 else "--", color=plt.cm.tab20(k % 20), ms=3,
                     label=f"{r['ansatz']} {r['model'].split('_')[1]}" if i == 0 else None)
     bx.set_xscale("log", base=2)
     bx.set_xlabel("shots per circuit (solid: 50 Hz, dashed: 100 Hz)")
