@@ -386,8 +386,8 @@ def train_concurrently(jobs: Sequence[dict], *, workers: int | None = None) -> l
         pool.shutdown(wait=True, cancel_futures=True)
         raise
     finally:
-        if main:
-            signal.signal(signal.SIGINT, previous)
+        if main:  # (None: a handler not set from Python; the default stands in)
+            signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
     if any(f.done() and f.exception() is not None for f in futures):
         stop.set()
     pool.shutdown(wait=True, cancel_futures=True)
