@@ -205,8 +205,8 @@ def run_one(spec: str, model: str, args) -> dict:
 
     cfg = train_config(spec, model, args)
     run_dir = args.out / "runs" / f"{spec.replace(':', '_q')}_{model}"
-    finished = (run_dir / "run.json").exists() and (
-        (st := run_status(run_dir)) is not None and st.complete)
+    st = run_status(run_dir)
+    finished = st is not None and st.complete
     res = train(cfg, args.seeds, out_dir=run_dir, resume=(run_dir / "run.json").exists(),
                 progress=not args.no_progress, desc=f"{spec} {model}")
     se = np.asarray(res.solved_episode)

@@ -424,8 +424,6 @@ def train_split(config, seeds: Sequence[int], *, parts: int, workers: int | None
     seeds = validate_seeds(seeds)
     parts = validate.integer(parts, "parts", lo=1, hi=len(seeds))
     blocks = [list(b) for b in np.array_split(np.asarray(seeds), parts)]
-    if "stop" in train_kwargs:
-        raise ValueError("'stop' is set by train_concurrently")
     jobs = [dict(train_kwargs, config=config, seeds=[int(s) for s in b],
                  **({"out_dir": Path(out_dir) / f"part_{k}"} if out_dir is not None else {}))
             for k, b in enumerate(blocks)]

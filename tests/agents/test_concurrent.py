@@ -5,6 +5,7 @@ checkpoint, and they resume to the uninterrupted result."""
 import jax
 import numpy as np
 import pytest
+from reliability.conftest import assert_same_result
 
 from qjax import parallel
 from qjax.agents import TrainConfig, train
@@ -18,26 +19,18 @@ CLASSICAL = TrainConfig(model="classical", episode_seconds=0.6, episodes=24, sol
 SEEDS = [0, 1, 2, 3]
 
 
-def _same(a, b):
-    np.testing.assert_array_equal(a.returns, b.returns)
-    np.testing.assert_array_equal(a.solved_episode, b.solved_episode)
-    for x, y in zip(jax.tree.leaves((a.actor_params, a.critic_params)),
-                    jax.tree.leaves((b.actor_params, b.critic_params))):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-
-
 @pytest.fixture(scope="module")
 def alone():
     return [train(c, SEEDS, progress=False, chunk_episodes=4) for c in (CLASSICAL, EXACT)]
 
 
 def test_concurrent_runs_equal_each_run_alone(alone):
-    jobs = [dict(config=c, seeds=SEEDS, progress=False, chunk_episodes=4)
+    jobs = [{"config": c, "seeds": SEEDS, "progress": False, "chunk_episodes": 4}
             for c in (CLASSICAL, EXACT, EXACT)]
     got = parallel.train_concurrently(jobs, workers=2)
-    _same(got[0], alone[0])
-    _same(got[1], alone[1])
-    _same(got[2], alone[1])
+    assert_same_result(got[0], alone[0])
+    assert_same_result(got[1], alone[1])
+    assert_same_result(got[2], alone[1])
 
 
 def test_one_failing_run_stops_the_others_and_they_resume(tmp_path, monkeypatch, alone):
@@ -50,10 +43,10 @@ def test_one_failing_run_stops_the_others_and_they_resume(tmp_path, monkeypatch,
             raise OSError("disk full (injected)")
 
     monkeypatch.setattr(ckpt_mod, "save_chunk", fail_exact_at_8)
-    jobs = [dict(config=CLASSICAL, seeds=SEEDS, out_dir=out_cl, progress=False,
-                 chunk_episodes=4),
-            dict(config=EXACT, seeds=SEEDS, out_dir=out_ex, progress=False,
-                 chunk_episodes=4)]
+    jobs = [{"config": CLASSICAL, "seeds": SEEDS, "out_dir": out_cl, "progress": False,
+                 "chunk_episodes": 4},
+            {"config": EXACT, "seeds": SEEDS, "out_dir": out_ex, "progress": False,
+                 "chunk_episodes": 4}]
     with pytest.raises(OSError, match="injected"):  # the cause, not the others' stop
         parallel.train_concurrently(jobs, workers=2)
     monkeypatch.undo()
@@ -61,8 +54,8 @@ def test_one_failing_run_stops_the_others_and_they_resume(tmp_path, monkeypatch,
     assert status is not None and status.episodes_done >= 4
     assert ckpt_mod.run_status(out_ex).episodes_done == 8
     resumed = parallel.train_concurrently([dict(j, resume=True) for j in jobs], workers=2)
-    _same(resumed[0], alone[0])
-    _same(resumed[1], alone[1])
+    assert_same_result(resumed[0], alone[0])
+    assert_same_result(resumed[1], alone[1])
 
 
 def test_a_set_stop_event_stops_a_run_after_its_checkpoint(tmp_path):
@@ -78,8 +71,8 @@ def test_a_set_stop_event_stops_a_run_after_its_checkpoint(tmp_path):
 
 
 @pytest.mark.parametrize("job, message", [
-    (dict(seeds=SEEDS), "lacks config"),
-    (dict(config=EXACT, seeds=SEEDS, stop=None), "'stop' is set by train_concurrently"),
+    ({"seeds": SEEDS}, "lacks config"),
+    ({"config": EXACT, "seeds": SEEDS, "stop": None}, "'stop' is set by train_concurrently"),
 ])
 def test_bad_jobs_are_refused(job, message):
     with pytest.raises(ValueError, match=message):
