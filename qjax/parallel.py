@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import os
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -319,8 +318,9 @@ def train_distributed(config, seeds: Sequence[int], *, n_local_devices: int | No
 def default_workers() -> int:
     """Concurrent training runs by default: the CPU cores this process may use (a batch's
     episode loop runs on one core)."""
-    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, n or 1)
+    from qjax.agents.train import usable_cores
+
+    return usable_cores()
 
 
 def train_concurrently(jobs: Sequence[dict], *, workers: int | None = None) -> list:

@@ -81,10 +81,12 @@ __all__ = [
     "packed_block_grads",
     "packs_update",
     "rollout_group",
+    "rollout_shares",
     "seed_key",
     "static_config",
     "train",
     "train_batch",
+    "usable_cores",
     "validate_seeds",
 ]
 
@@ -119,6 +121,8 @@ class AgentFns(NamedTuple):
         grouped_episode_step: ``(states) -> (states, EpisodeMetrics)`` on the batch: the
             episode's loop on groups of agents in turn (:func:`grouped_rollout`), then
             ``episode_step``'s returns and update on the whole batch (the same results).
+        finish_update: ``(states, rollouts) -> (states, EpisodeMetrics)``: the second half
+            of ``grouped_episode_step``, given the batch's rollouts.
         stages: ``collect``'s halves (:class:`~qjax.agents.acting.CollectStages`).
     """
 
@@ -127,6 +131,7 @@ class AgentFns(NamedTuple):
     episode_step: Callable
     packed_episode_step: Callable
     grouped_episode_step: Callable
+    finish_update: Callable
     stages: CollectStages
 
 
@@ -172,7 +177,9 @@ def agent_fns(config: TrainConfig, options: UpdateOptions | None = None) -> Agen
         return jax.vmap(apply)(states, cols, packed(states, cols))
 
     def grouped_episode_step(states: TrainState):
-        ro = grouped_rollout(stages.rollout, states)
+        return finish_update(states, grouped_rollout(stages.rollout, states))
+
+    def finish_update(states: TrainState, ro):
         cols = jax.vmap(stages.finish, in_axes=(0, 0, None))(states, ro, jnp.max(ro.t_end))
         # the update's blocks end with the longest unsolved episode's (past an agent's own
         # blocks its steps weigh 0; a solved agent's update is discarded)
@@ -184,7 +191,7 @@ def agent_fns(config: TrainConfig, options: UpdateOptions | None = None) -> Agen
         return jax.vmap(update)(states, cols)
 
     return AgentFns(init_state, collect, episode_step, packed_episode_step,
-                    grouped_episode_step, stages)
+                    grouped_episode_step, finish_update, stages)
 
 
 #: Agents per group of :func:`grouped_rollout` (at most): the classical actors' weights of
@@ -198,9 +205,10 @@ def rollout_group(n: int) -> int:
     return max(g for g in range(1, min(n, ROLLOUT_GROUP) + 1) if n % g == 0)
 
 
-def grouped_rollout(rollout, states: TrainState):
+def grouped_rollout(rollout, states: TrainState, group: int | None = None):
     """``vmap(rollout)`` of the batch (agent axis leading), run as a loop over groups of
-    :func:`rollout_group` agents, each group's episode loop to its own longest episode.
+    ``group`` agents (default :func:`rollout_group`; it must divide the batch), each group's
+    episode loop to its own longest episode.
 
     One step of a batched rollout reads every agent's actor weights; the classical MLPs'
     (6.8 MB for 50 agents) then stream from memory at every step, while a small group's
@@ -208,7 +216,7 @@ def grouped_rollout(rollout, states: TrainState):
     loop (its computations do not depend on the others'); its ``t_end`` is its group's.
     """
     n = jax.tree.leaves(states)[0].shape[0]
-    g = rollout_group(n)
+    g = rollout_group(n) if group is None else group
     groups = jax.tree.map(lambda x: x.reshape((n // g, g) + x.shape[1:]), states)
     out = lax.map(jax.vmap(functools.partial(rollout, axis_name=_AXIS), axis_name=_AXIS),
                   groups)
@@ -249,6 +257,12 @@ class Trainer(NamedTuple):
         chunk: ``n_episodes -> (states -> (states, EpisodeMetrics (n, n_episodes)))``.
         layout: the update's :class:`~qjax.agents.state.BlockLayout`.
         packed: whether the update is packed (:func:`packs_update`).
+        threaded_chunk: ``(n_episodes, threads) -> (states -> (states, metrics))``, the
+            same as ``chunk(n_episodes)`` bit for bit, for the per-agent (classical)
+            update: each episode's loop runs on ``threads`` shares of the batch's agent
+            groups at once, one thread each (:func:`rollout_shares`), then the update on
+            the whole batch, one program per stage and episode. ``chunk`` itself for the
+            packed update, or for ``threads`` 1.
     """
 
     init: Callable
@@ -257,6 +271,7 @@ class Trainer(NamedTuple):
     chunk: Callable
     layout: BlockLayout
     packed: bool
+    threaded_chunk: Callable
 
 
 def make_train(config: TrainConfig, options: UpdateOptions | None = None) -> Trainer:
@@ -292,9 +307,61 @@ def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
         return jax.vmap(fns.stages.finish, in_axes=(0, 0, None))(states, ro,
                                                                  jnp.max(ro.t_end))
 
+    @functools.partial(jax.jit, static_argnums=(1, 2, 3))
+    def rollout_share(states, start: int, stop: int, group: int):
+        share = jax.tree.map(lambda x: x[start:stop], states)
+        return grouped_rollout(fns.stages.rollout, share, group)
+
+    @jax.jit
+    def finish_update(states, shares):
+        ro = jax.tree.map(lambda *x: jnp.concatenate(x), *shares)
+        return fns.finish_update(states, ro)
+
+    def threaded_chunk(n_episodes: int, threads: int):
+        if packed or threads <= 1:
+            return chunk(n_episodes)
+
+        def run(states):
+            n = jax.tree.leaves(states)[0].shape[0]
+            g, bounds = rollout_group(n), rollout_shares(n, threads)
+            if len(bounds) == 1:
+                return chunk(n_episodes)(states)
+            pool, metrics = _rollout_pool(), []
+            for _ in range(n_episodes):
+                shares = list(pool.map(
+                    lambda b, s=states: jax.block_until_ready(rollout_share(s, *b, g)),
+                    bounds))
+                states, m = finish_update(states, shares)
+                metrics.append(m)
+            return states, jax.tree.map(lambda *x: jnp.stack(x, axis=1), *metrics)
+
+        return run
+
     return Trainer(init=jax.jit(jax.vmap(fns.init_state)), collect=jax.jit(collect),
                    episode=jax.jit(episode), chunk=chunk, layout=BlockLayout.of(static),
-                   packed=packed)
+                   packed=packed, threaded_chunk=threaded_chunk)
+
+
+def rollout_shares(n: int, threads: int) -> list[tuple[int, int]]:
+    """The ``(start, stop)`` agent ranges of a batch of ``n`` whose episode loops
+    ``Trainer.threaded_chunk`` runs at once: its :func:`rollout_group` groups split into at
+    most ``threads`` contiguous shares of near-equal size (whole groups each)."""
+    g = rollout_group(n)
+    groups = np.array_split(np.arange(n // g), min(threads, n // g))
+    return [(int(c[0]) * g, (int(c[-1]) + 1) * g) for c in groups]
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may use."""
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, n or 1)
+
+
+@functools.lru_cache(maxsize=1)
+def _rollout_pool():
+    from concurrent.futures import ThreadPoolExecutor
+
+    return ThreadPoolExecutor(max_workers=usable_cores(), thread_name_prefix="qjax-rollout")
 
 
 def init_batch(configs: Sequence[TrainConfig], seeds: Sequence[int]) -> TrainState:
@@ -389,7 +456,8 @@ class EnsembleResult:
 
 def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bool = False,
           progress: bool = True, chunk_episodes: int = 50, sharding=None,
-          compact: bool = True, desc: str | None = None, stop=None) -> EnsembleResult:
+          compact: bool = True, desc: str | None = None, stop=None,
+          rollout_threads: int | None = None) -> EnsembleResult:
     """Train one agent per seed, all seeds in one vmapped, jitted batch.
 
     Args:
@@ -414,13 +482,17 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
         stop: optional ``threading.Event``; once it is set, training raises
             :class:`TrainingStopped` after the current chunk (and its checkpoint): how a
             run on another thread is interrupted (:func:`qjax.parallel.train_concurrently`).
+        rollout_threads: threads the classical models' episode loops run on at once
+            (``Trainer.threaded_chunk``; default :func:`usable_cores`; the same results
+            for any number). Unused with ``sharding`` and by the hybrid models.
     Returns:
         :class:`EnsembleResult`.
     """
     seeds = validate_seeds(seeds)
     return train_batch([config] * len(seeds), seeds, out_dir=out_dir, resume=resume,
                        progress=progress, chunk_episodes=chunk_episodes, sharding=sharding,
-                       compact=compact, desc=desc, stop=stop)
+                       compact=compact, desc=desc, stop=stop,
+                       rollout_threads=rollout_threads)
 
 
 class TrainingStopped(KeyboardInterrupt):
@@ -547,7 +619,8 @@ def _start(configs, seeds, out_dir, resume: bool):
 def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir=None,
                 resume: bool = False, progress: bool = True, chunk_episodes: int = 50,
                 sharding=None, compact: bool = True,
-                desc: str | None = None, stop=None) -> EnsembleResult:
+                desc: str | None = None, stop=None,
+                rollout_threads: int | None = None) -> EnsembleResult:
     """Like :func:`train`, but agent ``i`` has its own config ``configs[i]``.
 
     The configs may differ only in the array-leaf hyperparameters (``actor_lr``,
@@ -566,6 +639,7 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
         state = jax.device_put(state, sharding)
         compact = False
     trainer = _trainer(*static_config(configs))
+    threads = 1 if sharding is not None else (rollout_threads or usable_cores())
     done = int(np.max(np.asarray(state.episode)))
     solved = np.asarray(state.solved_episode) >= 0
     bar = _Progress(progress, n_episodes, done, n, desc or configs[0].model)
@@ -578,7 +652,7 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
             # drop solved agents: a smaller batch (recompiles once per halving)
             size, members = _bucket(len(active), size), active
         t_chunk = time.perf_counter()
-        state, metrics, rows = _run_chunk(trainer.chunk(m), state, members, size, n)
+        state, metrics, rows = _run_chunk(trainer.threaded_chunk(m, threads), state, members, size, n)
         record.add(rows, done, m, metrics, len(rows))  # (waits for the chunk)
         chunk_s += time.perf_counter() - t_chunk
         done += m

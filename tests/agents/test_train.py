@@ -28,8 +28,9 @@ SEEDS = [0, 1, 5, 6, 7]
 
 def _trees_equal(a, b):
     la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
-    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y))
-                                      for x, y in zip(la, lb))
+    return len(la) == len(lb) and all(
+        np.array_equal(x, y, equal_nan=np.issubdtype(x.dtype, np.inexact))
+        for x, y in ((np.asarray(x), np.asarray(y)) for x, y in zip(la, lb)))
 
 
 @pytest.fixture(scope="module")
@@ -395,6 +396,33 @@ def test_grouped_episode_equals_batched_episode():
     assert _trees_equal((a.actor_params, a.critic_params, a.actor_opt, a.critic_opt),
                         (b.actor_params, b.critic_params, b.actor_opt, b.critic_opt))
     assert not _trees_equal(a.actor_params, state.actor_params)
+
+
+def test_threaded_chunk_equals_chunk():
+    """The classical trainer's episodes with the loop's agent groups run on several threads
+    at once (shares of whole groups, uneven ones included; one program per stage and
+    episode) against the one-program chunk: bit for bit, states and metrics; and through
+    ``train``, compaction included, for any number of threads."""
+    from qjax.agents import init_batch, make_train
+    from qjax.agents.train import rollout_shares
+
+    cfg = TINY.replace(model="classical", episode_seconds=2.0, block_steps=8,
+                       actor_lr=0.01, critic_lr=0.01, episodes=12)
+    assert rollout_shares(20, 3) == [(0, 10), (10, 15), (15, 20)]
+    assert rollout_shares(20, 8) == [(0, 5), (5, 10), (10, 15), (15, 20)]
+    assert rollout_shares(5, 2) == [(0, 5)]  # one group: nothing to share
+    trainer = make_train(cfg)
+    state = init_batch([cfg] * 20, list(range(20)))
+    a, ma = trainer.chunk(3)(state)
+    b, mb = trainer.threaded_chunk(3, 3)(state)
+    assert _trees_equal((a, ma), (b, mb))
+    lengths = np.asarray(mb.length)
+    assert len(set(lengths.ravel().tolist())) >= 5, lengths  # groups end at different steps
+    one = train(cfg, list(range(20)), progress=False, chunk_episodes=3, rollout_threads=1)
+    two = train(cfg, list(range(20)), progress=False, chunk_episodes=3, rollout_threads=2)
+    np.testing.assert_array_equal(one.returns, two.returns)
+    assert _trees_equal((one.actor_params, one.critic_params),
+                        (two.actor_params, two.critic_params))
 
 
 def test_gumbel_argmax_is_categorical():
