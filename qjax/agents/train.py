@@ -357,6 +357,16 @@ def usable_cores() -> int:
     return max(1, n or 1)
 
 
+def _rollout_threads(spec) -> Callable[[], int]:
+    """``train``'s ``rollout_threads`` as a function of no arguments."""
+    if spec is None:
+        return usable_cores
+    if callable(spec):
+        return lambda: max(1, int(spec()))
+    n = validate.positive_int(spec, "rollout_threads")
+    return lambda: n
+
+
 @functools.lru_cache(maxsize=1)
 def _rollout_pool():
     from concurrent.futures import ThreadPoolExecutor
@@ -457,7 +467,7 @@ class EnsembleResult:
 def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bool = False,
           progress: bool = True, chunk_episodes: int = 50, sharding=None,
           compact: bool = True, desc: str | None = None, stop=None,
-          rollout_threads: int | None = None) -> EnsembleResult:
+          rollout_threads=None) -> EnsembleResult:
     """Train one agent per seed, all seeds in one vmapped, jitted batch.
 
     Args:
@@ -483,8 +493,10 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             :class:`TrainingStopped` after the current chunk (and its checkpoint): how a
             run on another thread is interrupted (:func:`qjax.parallel.train_concurrently`).
         rollout_threads: threads the classical models' episode loops run on at once
-            (``Trainer.threaded_chunk``; default :func:`usable_cores`; the same results
-            for any number). Unused with ``sharding`` and by the hybrid models.
+            (``Trainer.threaded_chunk``; the same results for any number): an int, or a
+            function read before each chunk (how :func:`qjax.parallel.train_concurrently`
+            shares the cores among its running jobs); default :func:`usable_cores`.
+            Unused with ``sharding`` and by the hybrid models.
     Returns:
         :class:`EnsembleResult`.
     """
@@ -620,7 +632,7 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
                 resume: bool = False, progress: bool = True, chunk_episodes: int = 50,
                 sharding=None, compact: bool = True,
                 desc: str | None = None, stop=None,
-                rollout_threads: int | None = None) -> EnsembleResult:
+                rollout_threads=None) -> EnsembleResult:
     """Like :func:`train`, but agent ``i`` has its own config ``configs[i]``.
 
     The configs may differ only in the array-leaf hyperparameters (``actor_lr``,
@@ -639,7 +651,7 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
         state = jax.device_put(state, sharding)
         compact = False
     trainer = _trainer(*static_config(configs))
-    threads = 1 if sharding is not None else (rollout_threads or usable_cores())
+    threads = _rollout_threads(1 if sharding is not None else rollout_threads)
     done = int(np.max(np.asarray(state.episode)))
     solved = np.asarray(state.solved_episode) >= 0
     bar = _Progress(progress, n_episodes, done, n, desc or configs[0].model)
@@ -652,7 +664,8 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
             # drop solved agents: a smaller batch (recompiles once per halving)
             size, members = _bucket(len(active), size), active
         t_chunk = time.perf_counter()
-        state, metrics, rows = _run_chunk(trainer.threaded_chunk(m, threads), state, members, size, n)
+        state, metrics, rows = _run_chunk(trainer.threaded_chunk(m, threads()), state,
+                                          members, size, n)
         record.add(rows, done, m, metrics, len(rows))  # (waits for the chunk)
         chunk_s += time.perf_counter() - t_chunk
         done += m

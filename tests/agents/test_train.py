@@ -189,6 +189,9 @@ def test_bad_input():  # (config fields: tests/agents/test_config.py)
             train(TINY, seeds, progress=False)
     with pytest.raises(ValueError, match="chunk_episodes"):
         train(TINY, [0], progress=False, chunk_episodes=0)
+    for threads in (0, -1, 1.5, "2", True):
+        with pytest.raises(ValueError, match="rollout_threads"):
+            train(TINY, [0], progress=False, rollout_threads=threads)
 
 
 def test_it_learns():
@@ -419,10 +422,19 @@ def test_threaded_chunk_equals_chunk():
     lengths = np.asarray(mb.length)
     assert len(set(lengths.ravel().tolist())) >= 5, lengths  # groups end at different steps
     one = train(cfg, list(range(20)), progress=False, chunk_episodes=3, rollout_threads=1)
-    two = train(cfg, list(range(20)), progress=False, chunk_episodes=3, rollout_threads=2)
-    np.testing.assert_array_equal(one.returns, two.returns)
-    assert _trees_equal((one.actor_params, one.critic_params),
-                        (two.actor_params, two.critic_params))
+    asked = []  # a function is read before each chunk
+
+    def varying():
+        asked.append(len(asked))
+        return 1 + len(asked) % 3
+
+    for threads in (2, varying):
+        other = train(cfg, list(range(20)), progress=False, chunk_episodes=3,
+                      rollout_threads=threads)
+        np.testing.assert_array_equal(one.returns, other.returns)
+        assert _trees_equal((one.actor_params, one.critic_params),
+                            (other.actor_params, other.critic_params))
+    assert len(asked) == 4, asked  # 12 episodes in chunks of 3
 
 
 def test_gumbel_argmax_is_categorical():
