@@ -42,6 +42,7 @@ import numpy as np
 
 from benchmarks._common import base_parser, time_call, write_json
 from qjax.agents import TrainConfig, init_batch, make_train, train
+from qjax.agents.train import usable_cores
 from qjax.models import MODEL_NAMES
 
 #: circuit evaluations per agent-step: acting (actor), the update's forward passes (the
@@ -195,6 +196,27 @@ def split_study(args, seeds: list[int], one_batch: dict) -> dict:
     return {"parts": args.split, "wall_s": time.perf_counter() - t0, "models": out}
 
 
+def one_thread_peer(args, seeds: list[int], alone: dict) -> dict:
+    """The classical model again with its episode loop on one thread
+    (``train(rollout_threads=1)``) against the first pass's (:func:`usable_cores` threads):
+    both walls, their ratio, and whether the results are equal bit for bit."""
+    r = train(study_config("classical", args.episodes), seeds, progress=False,
+              chunk_episodes=args.chunk, rollout_threads=1)
+    ref = alone["classical"]
+    return {"threads": usable_cores(), "wall_s": ref.wall_time_s,
+            "one_thread_wall_s": r.wall_time_s,
+            "speedup": r.wall_time_s / ref.wall_time_s, "identical": _same(r, ref)}
+
+
+def _same(a, b) -> bool:
+    """Two ``EnsembleResult``s equal bit for bit (returns, solve episodes, parameters)."""
+    leaves = zip(jax.tree.leaves((a.actor_params, a.critic_params)),
+                 jax.tree.leaves((b.actor_params, b.critic_params)))
+    return bool(np.array_equal(a.returns, b.returns, equal_nan=True)
+                and np.array_equal(a.solved_episode, b.solved_episode)
+                and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in leaves))
+
+
 def concurrent_study(args, seeds: list[int], alone: dict) -> dict:
     """The study again with its models trained at once
     (:func:`qjax.parallel.train_concurrently`, the longest first as the ensemble CLI runs
@@ -210,17 +232,9 @@ def concurrent_study(args, seeds: list[int], alone: dict) -> dict:
     t0 = time.perf_counter()
     got = dict(zip(order, train_concurrently(jobs, workers=workers)))
     wall = time.perf_counter() - t0
-
-    def same(a, b):
-        leaves = zip(jax.tree.leaves((a.actor_params, a.critic_params)),
-                     jax.tree.leaves((b.actor_params, b.critic_params)))
-        return (np.array_equal(a.returns, b.returns, equal_nan=True)
-                and np.array_equal(a.solved_episode, b.solved_episode)
-                and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in leaves))
-
     return {"workers": workers, "wall_s": wall,
             "per_model_wall_s": {m: round(got[m].wall_time_s, 1) for m in order},
-            "identical": all(same(got[m], alone[m]) for m in order)}
+            "identical": all(_same(got[m], alone[m]) for m in order)}
 
 
 def study_config(model: str, episodes: int) -> TrainConfig:
@@ -284,6 +298,12 @@ def main(argv=None) -> dict:
     payload = {"benchmark": "floor", "quick": args.quick, "seeds": args.seeds,
                "episodes": args.episodes, "rates": rates, "models": rows,
                "study_wall_s": total}
+    if "classical" in results and usable_cores() > 1:
+        payload["threads"] = t = one_thread_peer(args, seeds, results)
+        print(f"[floor] classical with its episode loop on {t['threads']} threads: wall "
+              f"{t['wall_s']:.1f} s, on one thread {t['one_thread_wall_s']:.1f} s "
+              f"({t['speedup']:.2f}x); results equal bit for bit: {t['identical']}",
+              flush=True)
     if args.split:
         payload["split"] = split_study(args, seeds, results)
         for m, r in payload["split"]["models"].items():
@@ -317,6 +337,13 @@ def markdown_table(payload: dict) -> str:
                     f"| {r['host_s']:.1f} | {r['achieved_gflops']:.1f} | {r['floor_s']:.1f} "
                     f"| {r['wall_over_floor']:.1f} | {r.get('shape_floor_s', float('nan')):.1f} |")
     rates = payload["rates"]
+    if "threads" in payload:
+        t = payload["threads"]
+        rows.append(f"\nThe classical rows' episode loop runs on {t['threads']} threads (its agent "
+                    f"groups shared out, `train(rollout_threads=)`); on one thread the same run "
+                    f"takes {t['one_thread_wall_s']:.1f} s (**{t['speedup']:.2f}x** the "
+                    f"threaded wall), every result equal bit for bit: "
+                    f"{'yes' if t['identical'] else 'NO'}.")
     if "concurrent" in payload:
         c = payload["concurrent"]
         rows.append(f"\nStudy with the models trained at once on {c['workers']} threads (the "

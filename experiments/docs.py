@@ -20,7 +20,8 @@ Block names: ``transfer/<recipe>-<backend>/<block>`` with ``<block>`` one of ``t
 ``claims``, ``<mode>-<N>`` (``unmitigated-128``, ...); ``transfer/claims`` (every
 ``--transfer`` run side by side); ``ensemble/summary``; ``ansatz_scaling/summary``
 (``--ansatz-scaling``); ``circuit_checks`` (``--circuit-checks``, the JSON of
-``python -m experiments.circuit_checks``).
+``python -m experiments.circuit_checks``); ``benchmarks/floor`` (``--floor``, the JSON of
+``python -m benchmarks.floor``, in ``benchmarks/README.md``).
 """
 
 from __future__ import annotations
@@ -119,6 +120,16 @@ def circuit_checks_block(path: Path) -> dict[str, str]:
     return {"circuit_checks": "\n".join(lines) + "\n"}
 
 
+def floor_block(path: Path) -> dict[str, str]:
+    """The tables of ``python -m benchmarks.floor``'s JSON."""
+    from benchmarks.floor import markdown_table
+
+    data = json.loads(path.read_text())
+    if data.get("benchmark") != "floor" or data.get("quick"):
+        raise ValueError(f"{path} is not the JSON of a full benchmarks.floor run")
+    return {"benchmarks/floor": markdown_table(data) + "\n"}
+
+
 def _run_dir(text: str) -> Path:
     p = Path(text)
     if not p.is_dir():
@@ -137,6 +148,8 @@ def main(argv=None) -> int:
                    help="the ansatz-scaling study's --out")
     p.add_argument("--circuit-checks", type=Path, default=None, metavar="JSON",
                    help="python -m experiments.circuit_checks's --out")
+    p.add_argument("--floor", type=Path, default=None, metavar="JSON",
+                   help="python -m benchmarks.floor's --out (fills benchmarks/README.md)")
     p.add_argument("--docs", type=_run_dir, default=ROOT / "docs",
                    help="the docs directory (default: the repository's docs/)")
     p.add_argument("--readme", type=Path, default=None,
@@ -157,21 +170,24 @@ def main(argv=None) -> int:
                 if not (args.ansatz_scaling / name).is_file():
                     raise ValueError(f"{args.ansatz_scaling} holds no {name}: not an "
                                      "ansatz-scaling run")
-        if args.circuit_checks is not None and not args.circuit_checks.is_file():
-            raise ValueError(f"{args.circuit_checks} is not a file")
+        for f in (args.circuit_checks, args.floor):
+            if f is not None and not f.is_file():
+                raise ValueError(f"{f} is not a file")
         figures = args.docs / "figures"
         blocks = transfer_blocks(args.transfer, figures)
         if args.ansatz_scaling is not None:
             blocks.update(ansatz_scaling_blocks(args.ansatz_scaling, figures))
         if args.circuit_checks is not None:
             blocks.update(circuit_checks_block(args.circuit_checks))
+        if args.floor is not None:
+            blocks.update(floor_block(args.floor))
         if args.ensemble is not None:
             blocks.update(ensemble_blocks(args.ensemble, figures))
         used = set()
         docs = sorted(args.docs.glob("*.md"))
         readme = args.readme or args.docs.parent / "README.md"
-        if readme.is_file():
-            docs.append(readme)
+        docs += [f for f in (readme, args.docs.parent / "benchmarks" / "README.md")
+                 if f.is_file()]
         for doc in docs:
             text, filled, left = fill(doc.read_text(), blocks)
             if filled:

@@ -332,8 +332,8 @@ def train_concurrently(jobs: Sequence[dict], *, workers: int | None = None) -> l
     program releases the GIL while it runs, so separate batches use separate cores. A
     job's result is the result of running it alone, bit for bit: no job shares a batch,
     a program or a random key with another (only the compile cache). The cores are shared
-    out among the running jobs: a classical job's episode loop runs on
-    ``usable_cores() // running jobs`` threads, read before each chunk (``train``'s
+    out among the jobs: a classical job's episode loop runs on ``usable_cores() //
+    min(workers, unfinished jobs)`` threads, read before each chunk (``train``'s
     ``rollout_threads``, which does not change results), unless the job sets its own.
 
     If a job raises (or the caller is interrupted, ``KeyboardInterrupt``), every other job
@@ -363,23 +363,21 @@ def train_concurrently(jobs: Sequence[dict], *, workers: int | None = None) -> l
             raise ValueError(f"jobs[{i}]: 'stop' is set by train_concurrently")
     workers = default_workers() if workers is None else validate.positive_int(workers,
                                                                                "workers")
-    stop, lock, running = threading.Event(), threading.Lock(), [0]
+    stop, lock, unfinished = threading.Event(), threading.Lock(), [len(jobs)]
     cores = default_workers()
 
-    def share():
+    def share():  # the cores over the jobs that run now or will (a free core is kept free)
         with lock:
-            return max(1, cores // max(1, running[0]))
+            return max(1, cores // max(1, min(workers, unfinished[0])))
 
     def run(j):
-        if stop.is_set():
-            return None
-        with lock:
-            running[0] += 1
         try:
+            if stop.is_set():
+                return None
             return train(**{"rollout_threads": share, **j}, stop=stop)
         finally:
             with lock:
-                running[0] -= 1
+                unfinished[0] -= 1
 
     pool = ThreadPoolExecutor(max_workers=min(workers, len(jobs)) or 1,
                               thread_name_prefix="qjax-train")

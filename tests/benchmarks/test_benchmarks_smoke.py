@@ -123,6 +123,12 @@ def test_floor_quick(tmp_path):
                       "--out", str(out)])
     _load(out)
     assert doc["concurrent"]["identical"] is True  # the models at once: the same results
+    from qjax.agents.train import usable_cores
+
+    assert ("threads" in doc) == (usable_cores() > 1)
+    if "threads" in doc:  # the classical episode loop on one thread: the same results
+        assert doc["threads"]["identical"] is True
+        assert "on one thread the same run" in floor.markdown_table(doc)
     assert set(doc["split"]["models"]) == {"classical", "hybrid_exact"}
     assert "concurrent batches of its seeds" in floor.markdown_table(doc)
     row = doc["models"]["classical"]

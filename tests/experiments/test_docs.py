@@ -144,3 +144,29 @@ def test_ansatz_scaling_and_circuit_checks_fill_their_markers(tmp_path):
     assert "| aer_fake_adonis_2-0 | worst z 2.25 | 5 |" in text
     assert (docs_dir / "figures" / "ansatz_scaling" / "ansatz_scaling.png").is_file()
     assert docs.main(["--ansatz-scaling", str(tmp_path), "--docs", str(docs_dir)]) == 2
+
+
+def test_floor_fills_the_benchmarks_readme(tmp_path, capsys):
+    row = {"useful_agent_steps": 5.1e6, "wall_s": 98.7, "compile_s": 10.0, "rollout_s": 40.0,
+           "update_s": 48.0, "host_s": 0.7, "achieved_gflops": 20.0, "floor_s": 21.0,
+           "wall_over_floor": 4.7, "shape_floor_s": 70.0}
+    payload = {"benchmark": "floor", "quick": False, "models": {"classical": row},
+               "rates": {"matmul_gflops": 116.0, "circuits_per_s": 6e7,
+                         "loop_iteration_s": 4e-8},
+               "threads": {"threads": 2, "wall_s": 98.7, "one_thread_wall_s": 111.0,
+                           "speedup": 1.12, "identical": True},
+               "study_wall_s": 150.0}
+    js = tmp_path / "floor.json"
+    js.write_text(json.dumps(payload))
+    docs_dir, bench = tmp_path / "docs", tmp_path / "benchmarks"
+    docs_dir.mkdir()
+    bench.mkdir()
+    (bench / "README.md").write_text("x\n<!-- generated: benchmarks/floor -->\nold\n"
+                                     "<!-- end generated -->\ny\n")
+    assert docs.main(["--floor", str(js), "--docs", str(docs_dir)]) == 0
+    text = (bench / "README.md").read_text()
+    assert "old" not in text and "| classical | 5.1e+06 | 98.7 |" in text
+    assert "takes 111.0 s (**1.12x**" in text and text.endswith("<!-- end generated -->\ny\n")
+    js.write_text(json.dumps({**payload, "quick": True}))  # a smoke run's numbers: refused
+    assert docs.main(["--floor", str(js), "--docs", str(docs_dir)]) == 2
+    assert "not the JSON of a full benchmarks.floor run" in capsys.readouterr().err
