@@ -17,8 +17,9 @@ Per episode (paper, Algorithm 1), one stage per module:
    one Adam step each, separate optimizers. The hybrid models (:func:`packs_update`) pack
    each agent's own blocks across the batch; the classical models run every block up to the
    longest unsolved episode per agent, on the whole batch, after an episode loop that runs
-   on small groups of agents in turn (:func:`grouped_rollout`). Both give every agent the
-   same sums.
+   on small groups of agents in turn (:func:`grouped_rollout`), the groups shared out over
+   the cores' threads (``Trainer.threaded_chunk``, bit for bit the one-thread loop). Both
+   give every agent the same sums.
 
 Solved: at the first episode ``e`` (1-based) whose last ``solve_window`` episodes all reached
 the maximum return ``10 f``. From that episode on (its own update included) the agent's
@@ -486,8 +487,10 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             ``jax.device_put`` onto it (every leaf has the seed axis leading). Disables
             ``compact`` (the batch keeps its size).
         compact: once at most half the batch is unsolved, continue on a batch of only the
-            unsolved agents (halving; one recompile per halving). Results are unchanged:
-            every agent's computation is independent of the others'.
+            unsolved agents (halving; one recompile per halving). Every agent's computation
+            is independent of the others': the same episodes and solve episodes, parameters
+            equal up to float rounding (XLA vectorises batches of different sizes
+            differently, a few ulp; agents solved before the first halving bit for bit).
         desc: label of the progress bar (default: the model name).
         stop: optional ``threading.Event``; once it is set, training raises
             :class:`TrainingStopped` after the current chunk (and its checkpoint): how a
