@@ -196,16 +196,21 @@ def split_study(args, seeds: list[int], one_batch: dict) -> dict:
     return {"parts": args.split, "wall_s": time.perf_counter() - t0, "models": out}
 
 
-def one_thread_peer(args, seeds: list[int], alone: dict) -> dict:
+def one_thread_peer(args, seeds: list[int], alone: dict, rows: dict,
+                    clock: _CompileClock) -> dict:
     """The classical model again with its episode loop on one thread
     (``train(rollout_threads=1)``) against the first pass's (:func:`usable_cores` threads):
-    both walls, their ratio, and whether the results are equal bit for bit."""
+    both walls and compile times (each pass compiles its own programs), the ratio of the
+    walls without compilation, and whether the results are equal bit for bit."""
+    c0 = clock.total
     r = train(study_config("classical", args.episodes), seeds, progress=False,
               chunk_episodes=args.chunk, rollout_threads=1)
-    ref = alone["classical"]
+    compile_s, ref, row = clock.total - c0, alone["classical"], rows["classical"]
     return {"threads": usable_cores(), "wall_s": ref.wall_time_s,
-            "one_thread_wall_s": r.wall_time_s,
-            "speedup": r.wall_time_s / ref.wall_time_s, "identical": _same(r, ref)}
+            "compile_s": row["compile_s"], "one_thread_wall_s": r.wall_time_s,
+            "one_thread_compile_s": compile_s,
+            "speedup": (r.wall_time_s - compile_s) / (ref.wall_time_s - row["compile_s"]),
+            "identical": _same(r, ref)}
 
 
 def _same(a, b) -> bool:
@@ -299,11 +304,12 @@ def main(argv=None) -> dict:
                "episodes": args.episodes, "rates": rates, "models": rows,
                "study_wall_s": total}
     if "classical" in results and usable_cores() > 1:
-        payload["threads"] = t = one_thread_peer(args, seeds, results)
+        payload["threads"] = t = one_thread_peer(args, seeds, results, rows, clock)
         print(f"[floor] classical with its episode loop on {t['threads']} threads: wall "
-              f"{t['wall_s']:.1f} s, on one thread {t['one_thread_wall_s']:.1f} s "
-              f"({t['speedup']:.2f}x); results equal bit for bit: {t['identical']}",
-              flush=True)
+              f"{t['wall_s']:.1f} s (compile {t['compile_s']:.1f}), on one thread "
+              f"{t['one_thread_wall_s']:.1f} s (compile {t['one_thread_compile_s']:.1f}): "
+              f"{t['speedup']:.2f}x without compilation; results equal bit for bit: "
+              f"{t['identical']}", flush=True)
     if args.split:
         payload["split"] = split_study(args, seeds, results)
         for m, r in payload["split"]["models"].items():
@@ -339,10 +345,11 @@ def markdown_table(payload: dict) -> str:
     rates = payload["rates"]
     if "threads" in payload:
         t = payload["threads"]
-        rows.append(f"\nThe classical rows' episode loop runs on {t['threads']} threads (its agent "
+        rows.append(f"\nThe classical row's episode loop runs on {t['threads']} threads (its agent "
                     f"groups shared out, `train(rollout_threads=)`); on one thread the same run "
-                    f"takes {t['one_thread_wall_s']:.1f} s (**{t['speedup']:.2f}x** the "
-                    f"threaded wall), every result equal bit for bit: "
+                    f"takes {t['one_thread_wall_s']:.1f} s, {t['one_thread_compile_s']:.1f} s "
+                    f"of it compiling: **{t['speedup']:.2f}x** the threaded run's time without "
+                    f"compilation; every result equal bit for bit: "
                     f"{'yes' if t['identical'] else 'NO'}.")
     if "concurrent" in payload:
         c = payload["concurrent"]

@@ -153,8 +153,9 @@ def test_floor_fills_the_benchmarks_readme(tmp_path, capsys):
     payload = {"benchmark": "floor", "quick": False, "models": {"classical": row},
                "rates": {"matmul_gflops": 116.0, "circuits_per_s": 6e7,
                          "loop_iteration_s": 4e-8},
-               "threads": {"threads": 2, "wall_s": 98.7, "one_thread_wall_s": 111.0,
-                           "speedup": 1.12, "identical": True},
+               "threads": {"threads": 2, "wall_s": 98.7, "compile_s": 10.0,
+                           "one_thread_wall_s": 111.0, "one_thread_compile_s": 9.0,
+                           "speedup": 1.15, "identical": True},
                "study_wall_s": 150.0}
     js = tmp_path / "floor.json"
     js.write_text(json.dumps(payload))
@@ -166,7 +167,7 @@ def test_floor_fills_the_benchmarks_readme(tmp_path, capsys):
     assert docs.main(["--floor", str(js), "--docs", str(docs_dir)]) == 0
     text = (bench / "README.md").read_text()
     assert "old" not in text and "| classical | 5.1e+06 | 98.7 |" in text
-    assert "takes 111.0 s (**1.12x**" in text and text.endswith("<!-- end generated -->\ny\n")
+    assert "takes 111.0 s, 9.0 s of it compiling: **1.15x**" in text and text.endswith("<!-- end generated -->\ny\n")
     js.write_text(json.dumps({**payload, "quick": True}))  # a smoke run's numbers: refused
     assert docs.main(["--floor", str(js), "--docs", str(docs_dir)]) == 2
     assert "not the JSON of a full benchmarks.floor run" in capsys.readouterr().err
