@@ -196,20 +196,20 @@ def split_study(args, seeds: list[int], one_batch: dict) -> dict:
     return {"parts": args.split, "wall_s": time.perf_counter() - t0, "models": out}
 
 
-def one_thread_peer(args, seeds: list[int], alone: dict, rows: dict,
-                    clock: _CompileClock) -> dict:
-    """The classical model again with its episode loop on one thread
-    (``train(rollout_threads=1)``) against the first pass's (:func:`usable_cores` threads):
-    both walls and compile times (each pass compiles its own programs), the ratio of the
-    walls without compilation, and whether the results are equal bit for bit."""
+def threaded_peer(args, seeds: list[int], alone: dict, rows: dict,
+                  clock: _CompileClock) -> dict:
+    """The classical model again with its episode loop on :func:`usable_cores` threads
+    (``train(rollout_threads=)``) against the first pass's one thread: both walls and
+    compile times (each pass compiles its own programs), the one-thread run's time over
+    the threaded one's without compilation, and whether the results are equal bit for
+    bit."""
     c0 = clock.total
     r = train(study_config("classical", args.episodes), seeds, progress=False,
-              chunk_episodes=args.chunk, rollout_threads=1)
+              chunk_episodes=args.chunk, rollout_threads=usable_cores())
     compile_s, ref, row = clock.total - c0, alone["classical"], rows["classical"]
-    return {"threads": usable_cores(), "wall_s": ref.wall_time_s,
-            "compile_s": row["compile_s"], "one_thread_wall_s": r.wall_time_s,
-            "one_thread_compile_s": compile_s,
-            "speedup": (r.wall_time_s - compile_s) / (ref.wall_time_s - row["compile_s"]),
+    return {"threads": usable_cores(), "wall_s": r.wall_time_s, "compile_s": compile_s,
+            "one_thread_wall_s": ref.wall_time_s, "one_thread_compile_s": row["compile_s"],
+            "speedup": (ref.wall_time_s - row["compile_s"]) / (r.wall_time_s - compile_s),
             "identical": _same(r, ref)}
 
 
@@ -304,7 +304,7 @@ def main(argv=None) -> dict:
                "episodes": args.episodes, "rates": rates, "models": rows,
                "study_wall_s": total}
     if "classical" in results and usable_cores() > 1:
-        payload["threads"] = t = one_thread_peer(args, seeds, results, rows, clock)
+        payload["threads"] = t = threaded_peer(args, seeds, results, rows, clock)
         print(f"[floor] classical with its episode loop on {t['threads']} threads: wall "
               f"{t['wall_s']:.1f} s (compile {t['compile_s']:.1f}), on one thread "
               f"{t['one_thread_wall_s']:.1f} s (compile {t['one_thread_compile_s']:.1f}): "
@@ -345,12 +345,12 @@ def markdown_table(payload: dict) -> str:
     rates = payload["rates"]
     if "threads" in payload:
         t = payload["threads"]
-        rows.append(f"\nThe classical row's episode loop runs on {t['threads']} threads (its agent "
-                    f"groups shared out, `train(rollout_threads=)`); on one thread the same run "
-                    f"takes {t['one_thread_wall_s']:.1f} s, {t['one_thread_compile_s']:.1f} s "
-                    f"of it compiling: **{t['speedup']:.2f}x** the threaded run's time without "
-                    f"compilation; every result equal bit for bit: "
-                    f"{'yes' if t['identical'] else 'NO'}.")
+        rows.append(f"\nThe classical run again with its episode loop on {t['threads']} threads "
+                    f"(its agent groups shared out, `train(rollout_threads={t['threads']})`): "
+                    f"{t['wall_s']:.1f} s, {t['compile_s']:.1f} s of it compiling (one "
+                    f"thread: {t['one_thread_compile_s']:.1f} s); without compilation the "
+                    f"one-thread run takes **{t['speedup']:.2f}x** its time; every result "
+                    f"equal bit for bit: {'yes' if t['identical'] else 'NO'}.")
     if "concurrent" in payload:
         c = payload["concurrent"]
         rows.append(f"\nStudy with the models trained at once on {c['workers']} threads (the "

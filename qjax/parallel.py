@@ -331,10 +331,7 @@ def train_concurrently(jobs: Sequence[dict], *, workers: int | None = None) -> l
     in list order (put the longest first), each on the next free thread; a compiled JAX
     program releases the GIL while it runs, so separate batches use separate cores. A
     job's result is the result of running it alone, bit for bit: no job shares a batch,
-    a program or a random key with another (only the compile cache). The cores are shared
-    out among the jobs: a classical job's episode loop runs on ``usable_cores() //
-    min(workers, unfinished jobs)`` threads, read before each chunk (``train``'s
-    ``rollout_threads``, which does not change results), unless the job sets its own.
+    a program or a random key with another (only the compile cache).
 
     If a job raises (or the caller is interrupted, ``KeyboardInterrupt``), every other job
     stops after its current chunk and checkpoint (:class:`qjax.agents.train.TrainingStopped`),
@@ -363,21 +360,12 @@ def train_concurrently(jobs: Sequence[dict], *, workers: int | None = None) -> l
             raise ValueError(f"jobs[{i}]: 'stop' is set by train_concurrently")
     workers = default_workers() if workers is None else validate.positive_int(workers,
                                                                                "workers")
-    stop, lock, unfinished = threading.Event(), threading.Lock(), [len(jobs)]
-    cores = default_workers()
-
-    def share():  # the cores over the jobs that run now or will (a free core is kept free)
-        with lock:
-            return max(1, cores // max(1, min(workers, unfinished[0])))
+    stop = threading.Event()
 
     def run(j):
-        try:
-            if stop.is_set():
-                return None
-            return train(**{"rollout_threads": share, **j}, stop=stop)
-        finally:
-            with lock:
-                unfinished[0] -= 1
+        if stop.is_set():
+            return None
+        return train(**j, stop=stop)
 
     pool = ThreadPoolExecutor(max_workers=min(workers, len(jobs)) or 1,
                               thread_name_prefix="qjax-train")

@@ -17,9 +17,9 @@ Per episode (paper, Algorithm 1), one stage per module:
    one Adam step each, separate optimizers. The hybrid models (:func:`packs_update`) pack
    each agent's own blocks across the batch; the classical models run every block up to the
    longest unsolved episode per agent, on the whole batch, after an episode loop that runs
-   on small groups of agents in turn (:func:`grouped_rollout`), the groups shared out over
-   the cores' threads (``Trainer.threaded_chunk``, bit for bit the one-thread loop). Both
-   give every agent the same sums.
+   on small groups of agents in turn (:func:`grouped_rollout`; optionally shared out over
+   threads, ``Trainer.threaded_chunk``, bit for bit the one-thread loop). Both give every
+   agent the same sums.
 
 Solved: at the first episode ``e`` (1-based) whose last ``solve_window`` episodes all reached
 the maximum return ``10 f``. From that episode on (its own update included) the agent's
@@ -308,9 +308,12 @@ def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
         return jax.vmap(fns.stages.finish, in_axes=(0, 0, None))(states, ro,
                                                                  jnp.max(ro.t_end))
 
-    @functools.partial(jax.jit, static_argnums=(1, 2, 3))
-    def rollout_share(states, start: int, stop: int, group: int):
-        share = jax.tree.map(lambda x: x[start:stop], states)
+    @functools.partial(jax.jit, static_argnums=1)
+    def split(states, bounds: tuple[tuple[int, int], ...]):
+        return tuple(jax.tree.map(lambda x, a=a, b=b: x[a:b], states) for a, b in bounds)
+
+    @functools.partial(jax.jit, static_argnums=1)
+    def rollout_share(share, group: int):  # (one program for shares of one size)
         return grouped_rollout(fns.stages.rollout, share, group)
 
     @jax.jit
@@ -324,14 +327,13 @@ def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
 
         def run(states):
             n = jax.tree.leaves(states)[0].shape[0]
-            g, bounds = rollout_group(n), rollout_shares(n, threads)
+            g, bounds = rollout_group(n), tuple(rollout_shares(n, threads))
             if len(bounds) == 1:
                 return chunk(n_episodes)(states)
             pool, metrics = _rollout_pool(), []
             for _ in range(n_episodes):
                 shares = list(pool.map(
-                    lambda b, s=states: jax.block_until_ready(rollout_share(s, *b, g)),
-                    bounds))
+                    lambda p: jax.block_until_ready(rollout_share(p, g)), split(states, bounds)))
                 states, m = finish_update(states, shares)
                 metrics.append(m)
             return states, jax.tree.map(lambda *x: jnp.stack(x, axis=1), *metrics)
@@ -356,16 +358,6 @@ def usable_cores() -> int:
     """The CPU cores this process may use."""
     n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return max(1, n or 1)
-
-
-def _rollout_threads(spec) -> Callable[[], int]:
-    """``train``'s ``rollout_threads`` as a function of no arguments."""
-    if spec is None:
-        return usable_cores
-    if callable(spec):
-        return lambda: max(1, int(spec()))
-    n = validate.positive_int(spec, "rollout_threads")
-    return lambda: n
 
 
 @functools.lru_cache(maxsize=1)
@@ -468,7 +460,7 @@ class EnsembleResult:
 def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bool = False,
           progress: bool = True, chunk_episodes: int = 50, sharding=None,
           compact: bool = True, desc: str | None = None, stop=None,
-          rollout_threads=None) -> EnsembleResult:
+          rollout_threads: int = 1) -> EnsembleResult:
     """Train one agent per seed, all seeds in one vmapped, jitted batch.
 
     Args:
@@ -496,10 +488,11 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             :class:`TrainingStopped` after the current chunk (and its checkpoint): how a
             run on another thread is interrupted (:func:`qjax.parallel.train_concurrently`).
         rollout_threads: threads the classical models' episode loops run on at once
-            (``Trainer.threaded_chunk``; the same results for any number): an int, or a
-            function read before each chunk (how :func:`qjax.parallel.train_concurrently`
-            shares the cores among its running jobs); default :func:`usable_cores`.
-            Unused with ``sharding`` and by the hybrid models.
+            (``Trainer.threaded_chunk``; the same results for any number; e.g.
+            :func:`usable_cores`). Off by default: each share and batch size is its own
+            program, so the threaded run compiles more than it saves on the full study
+            (``python -m benchmarks.floor`` times it against one thread). Unused with
+            ``sharding`` and by the hybrid models.
     Returns:
         :class:`EnsembleResult`.
     """
@@ -635,7 +628,7 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
                 resume: bool = False, progress: bool = True, chunk_episodes: int = 50,
                 sharding=None, compact: bool = True,
                 desc: str | None = None, stop=None,
-                rollout_threads=None) -> EnsembleResult:
+                rollout_threads: int = 1) -> EnsembleResult:
     """Like :func:`train`, but agent ``i`` has its own config ``configs[i]``.
 
     The configs may differ only in the array-leaf hyperparameters (``actor_lr``,
@@ -654,7 +647,8 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
         state = jax.device_put(state, sharding)
         compact = False
     trainer = _trainer(*static_config(configs))
-    threads = _rollout_threads(1 if sharding is not None else rollout_threads)
+    threads = 1 if sharding is not None else validate.positive_int(rollout_threads,
+                                                                   "rollout_threads")
     done = int(np.max(np.asarray(state.episode)))
     solved = np.asarray(state.solved_episode) >= 0
     bar = _Progress(progress, n_episodes, done, n, desc or configs[0].model)
@@ -667,7 +661,7 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
             # drop solved agents: a smaller batch (recompiles once per halving)
             size, members = _bucket(len(active), size), active
         t_chunk = time.perf_counter()
-        state, metrics, rows = _run_chunk(trainer.threaded_chunk(m, threads()), state,
+        state, metrics, rows = _run_chunk(trainer.threaded_chunk(m, threads), state,
                                           members, size, n)
         record.add(rows, done, m, metrics, len(rows))  # (waits for the chunk)
         chunk_s += time.perf_counter() - t_chunk

@@ -422,19 +422,10 @@ def test_threaded_chunk_equals_chunk():
     lengths = np.asarray(mb.length)
     assert len(set(lengths.ravel().tolist())) >= 5, lengths  # groups end at different steps
     one = train(cfg, list(range(20)), progress=False, chunk_episodes=3, rollout_threads=1)
-    asked = []  # a function is read before each chunk
-
-    def varying():
-        asked.append(len(asked))
-        return 1 + len(asked) % 3
-
-    for threads in (2, varying):
-        other = train(cfg, list(range(20)), progress=False, chunk_episodes=3,
-                      rollout_threads=threads)
-        np.testing.assert_array_equal(one.returns, other.returns)
-        assert _trees_equal((one.actor_params, one.critic_params),
-                            (other.actor_params, other.critic_params))
-    assert len(asked) == 4, asked  # 12 episodes in chunks of 3
+    two = train(cfg, list(range(20)), progress=False, chunk_episodes=3, rollout_threads=2)
+    np.testing.assert_array_equal(one.returns, two.returns)
+    assert _trees_equal((one.actor_params, one.critic_params),
+                        (two.actor_params, two.critic_params))
 
 
 def test_gumbel_argmax_is_categorical():

@@ -126,9 +126,9 @@ def test_floor_quick(tmp_path):
     from qjax.agents.train import usable_cores
 
     assert ("threads" in doc) == (usable_cores() > 1)
-    if "threads" in doc:  # the classical episode loop on one thread: the same results
+    if "threads" in doc:  # the classical episode loop on threads: the same results
         assert doc["threads"]["identical"] is True
-        assert "on one thread the same run" in floor.markdown_table(doc)
+        assert "its agent groups shared out" in floor.markdown_table(doc)
     assert set(doc["split"]["models"]) == {"classical", "hybrid_exact"}
     assert "concurrent batches of its seeds" in floor.markdown_table(doc)
     row = doc["models"]["classical"]

@@ -167,7 +167,8 @@ def test_floor_fills_the_benchmarks_readme(tmp_path, capsys):
     assert docs.main(["--floor", str(js), "--docs", str(docs_dir)]) == 0
     text = (bench / "README.md").read_text()
     assert "old" not in text and "| classical | 5.1e+06 | 98.7 |" in text
-    assert "takes 111.0 s, 9.0 s of it compiling: **1.15x**" in text and text.endswith("<!-- end generated -->\ny\n")
+    assert "98.7 s, 10.0 s of it compiling (one thread: 9.0 s)" in text
+    assert "run takes **1.15x** its time" in text and text.endswith("<!-- end generated -->\ny\n")
     js.write_text(json.dumps({**payload, "quick": True}))  # a smoke run's numbers: refused
     assert docs.main(["--floor", str(js), "--docs", str(docs_dir)]) == 2
     assert "not the JSON of a full benchmarks.floor run" in capsys.readouterr().err
