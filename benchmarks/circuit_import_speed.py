@@ -1,5 +1,6 @@
 """Circuits/s of ``qjax.quantum.from_qiskit`` circuits vs PennyLane, and the ``paper`` circuit
-imported from Qiskit vs the closed form ``qjax.quantum.expval``.
+imported from Qiskit vs the closed form ``qjax.quantum.expval``, and the parameter-shift
+gradient of the ``skolik`` presets vs autodiff of their exact path.
 
     python -m benchmarks.circuit_import_speed [--quick] [--out runs/benchmarks/circuit_import_speed.json]
 
@@ -11,12 +12,17 @@ every qubit for a batch of inputs at one weight vector. Columns: ``qjax``:
 ``from_qiskit`` of the paper's Qiskit template (``H Rz Ry Rz Rx``, inputs ``b1 b2 b3``,
 weight ``theta``) vs ``jax.jit(qjax.quantum.expval)``. Both peers of a row are timed in
 the same process (medians of repeated blocking calls, after compilation), so the ratios
-survive a loaded machine; absolute rates do not.
+survive a loaded machine; absolute rates do not. ``gradient``: for ``skolik:2/3/4``, the
+weight gradient of a loss of every ``<Z_i>`` at the batch the trainer's update runs
+(50 agents x 50 steps) under ``jax.jit``: the 1024-shot parameter-shift rule
+(``Circuit.shot_expval``: a pair of circuits on fresh shots per variable angle) vs
+autodiff of ``Circuit.expval``; first call (compilation) and median per call of each.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from functools import partial
 
 import jax
@@ -115,7 +121,16 @@ def main(argv=None) -> dict:
     paper = _paper_row(batch, repeats)
     print(f"  paper preset: from_qiskit {fmt_rate(paper['from_qiskit'])}, closed form "
           f"{fmt_rate(paper['closed_form'])}, ratio {paper['ratio']:.2f}x")
-    result = {"batch": batch, "random_circuits": rows, "paper": paper}
+    grad_batch = 100 if args.quick else 2500
+    grads = gradient_rows(grad_batch, repeats, PS_PRESETS[:1] if args.quick else PS_PRESETS)
+    print(f"weight gradient at batch {grad_batch}: 1024-shot parameter shift vs exact autodiff")
+    for g in grads:
+        print(f"  {g['ansatz']} ({g['shift_pairs']} shift pairs): parameter shift "
+              f"{g['ps_ms']:.1f} ms (first call {g['ps_first_call_s']:.1f} s), exact "
+              f"{g['exact_ms']:.2f} ms (first call {g['exact_first_call_s']:.1f} s): "
+              f"{g['ratio']:.0f}x")
+    result = {"batch": batch, "random_circuits": rows, "paper": paper,
+              "gradient": {"batch": grad_batch, "shots": PS_SHOTS, "rows": grads}}
     write_json(args.out, result)
     return result
 
@@ -133,6 +148,39 @@ def _paper_row(batch, repeats):
     row = {"from_qiskit": _rate(lambda: imported(beta, theta), batch, repeats),
            "closed_form": _rate(lambda: closed(beta, theta), batch, repeats)}
     row["ratio"] = row["from_qiskit"] / row["closed_form"]
+    return row
+
+
+PS_PRESETS = ("skolik:2", "skolik:3", "skolik:4")
+PS_SHOTS = 1024
+
+
+def gradient_rows(batch, repeats, presets):
+    """Per preset: the parameter-shift and the exact weight gradient, first call and
+    median per call (ms), and their ratio."""
+    return [_gradient_row(spec, batch, repeats) for spec in presets]
+
+
+def _gradient_row(spec, batch, repeats):
+    from qjax.models import make_ansatz
+
+    c = make_ansatz(spec).circuit
+    rng = np.random.default_rng(2)
+    x = jnp.asarray(rng.uniform(-1, 1, (batch, c.n_inputs)), jnp.float32)
+    w = jnp.asarray(rng.uniform(-1, 1, c.n_weights), jnp.float32)
+    scale = jnp.arange(1, c.n_qubits + 1, dtype=jnp.float32)
+    key = jax.random.key(0)
+    fns = {"ps": jax.jit(jax.grad(
+               lambda w: jnp.sum(c.shot_expval(key, x, w, PS_SHOTS) * scale))),
+           "exact": jax.jit(jax.grad(lambda w: jnp.sum(c.expval(x, w) * scale)))}
+    row = {"ansatz": spec, "qubits": c.n_qubits, "shift_pairs": c.n_variable_angles}
+    for name, f in fns.items():
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(w))
+        row[f"{name}_first_call_s"] = time.perf_counter() - t0
+        row[f"{name}_ms"] = 1e3 * time_call(lambda f=f: jax.block_until_ready(f(w)),
+                                            repeats=repeats, warmup=0).median
+    row["ratio"] = row["ps_ms"] / row["exact_ms"]
     return row
 
 

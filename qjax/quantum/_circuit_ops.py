@@ -143,16 +143,19 @@ def _shifted_fwd(circuit, noise, pairs, shots, A, key):
 
 def _shifted_bwd(circuit, noise, pairs, shots, res, g):
     A, key = res
-    rows = []
-    for o in range(A.shape[0]):
-        e = jnp.zeros((A.shape[0], 1), A.dtype).at[o].set(SHIFT)
+    P, B = A.shape
+    if P == 0:
+        return jnp.zeros_like(A), None
+
+    def pair(o):  # angle o shifted by +-pi/2: one sampler call for both, on key o + 1
+        e = jnp.where(jnp.arange(P)[:, None] == o, jnp.asarray(SHIFT, A.dtype),
+                      jnp.zeros((), A.dtype))
         k = None if key is None else jax.random.fold_in(key, o + 1)
-        both = jnp.concatenate([A + e, A - e], axis=1)  # one sampler call per pair
-        f = _estimate(circuit, both, noise, pairs, shots, k)
-        d = 0.5 * (f[:, :A.shape[1]] - f[:, A.shape[1]:])
-        rows.append(jnp.sum(g * d, axis=0))
-    g_A = jnp.stack(rows) if rows else jnp.zeros_like(A)
-    return g_A, None
+        f = _estimate(circuit, jnp.concatenate([A + e, A - e], axis=1), noise, pairs, shots, k)
+        return jnp.sum(g * (0.5 * (f[:, :B] - f[:, B:])), axis=0)
+
+    # one loop body for all P pairs (a program whose size does not grow with P)
+    return jax.lax.map(pair, jnp.arange(P)), None
 
 
 shifted.defvjp(_shifted_fwd, _shifted_bwd)

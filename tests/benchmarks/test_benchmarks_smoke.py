@@ -12,7 +12,13 @@ import sys
 import numpy as np
 import pytest
 
-from benchmarks import circuit_speed, ensemble_vs_paper_loop, env_speed, scaling
+from benchmarks import (
+    circuit_import_speed,
+    circuit_speed,
+    ensemble_vs_paper_loop,
+    env_speed,
+    scaling,
+)
 from benchmarks.baselines import paper_loop
 
 
@@ -31,6 +37,16 @@ def test_env_speed_quick(tmp_path):
     for col in ("qjax", "qjax_vmap_reset", "qjax_noreset"):
         assert row[col]["steps_per_s"] > 0 and row[col]["compile_s"] >= 0
     assert doc["target"]["statement"]
+
+
+def test_circuit_import_speed_quick(tmp_path):
+    out = tmp_path / "import.json"
+    circuit_import_speed.main(["--quick", "--out", str(out)])
+    doc = _load(out)
+    assert [r["qubits"] for r in doc["random_circuits"]] == list(circuit_import_speed.SIZES)
+    (g,) = doc["gradient"]["rows"]  # --quick: skolik:2 only
+    assert g["ansatz"] == "skolik:2" and g["qubits"] == 2 and g["shift_pairs"] > 0
+    assert g["ps_ms"] > 0 and g["exact_ms"] > 0 and g["ratio"] == g["ps_ms"] / g["exact_ms"]
 
 
 def test_circuit_speed_quick(tmp_path):
