@@ -129,7 +129,8 @@ def main(argv=None) -> dict:
               f"{g['ps_ms']:.1f} ms (first call {g['ps_first_call_s']:.1f} s), exact "
               f"{g['exact_ms']:.2f} ms (first call {g['exact_first_call_s']:.1f} s): "
               f"{g['ratio']:.0f}x")
-    result = {"batch": batch, "random_circuits": rows, "paper": paper,
+    result = {"benchmark": "circuit_import_speed", "quick": args.quick, "batch": batch,
+              "random_circuits": rows, "paper": paper,
               "gradient": {"batch": grad_batch, "shots": PS_SHOTS, "rows": grads}}
     write_json(args.out, result)
     return result
@@ -149,6 +150,32 @@ def _paper_row(batch, repeats):
            "closed_form": _rate(lambda: closed(beta, theta), batch, repeats)}
     row["ratio"] = row["from_qiskit"] / row["closed_form"]
     return row
+
+
+def markdown_table(doc: dict) -> str:
+    """The run's tables in Markdown (``python -m experiments.docs --circuit-import-speed``)."""
+    lines = [f"Batch {doc['batch']}, circuits/s (medians of blocking calls after compilation):",
+             "", "| circuit | ops | from_qiskit | PennyLane `default.qubit` (jit + vmap) | ratio |",
+             "|---|---:|---:|---:|---:|"]
+    for r in doc["random_circuits"]:
+        pl = r.get("pennylane")
+        peer, ratio = (fmt_rate(pl), f"{r['ratio']:.1f}x") if pl else ("not installed", "-")
+        name = f"{r['qubits']} qubit{'s' if r['qubits'] > 1 else ''}"
+        lines.append(f"| {name} | {r['ops']} | {fmt_rate(r['qjax'])} | {peer} | {ratio} |")
+    p = doc["paper"]
+    lines += ["", (f"The paper's circuit imported from its Qiskit template: "
+              f"{fmt_rate(p['from_qiskit'])} against the closed form `expval`'s "
+              f"{fmt_rate(p['closed_form'])} (**{p['ratio']:.2f}x**)."), ""]
+    g = doc["gradient"]
+    lines += [(f"Weight gradient at batch {g['batch']} (50 agents x 50 steps, the update's), "
+              f"{g['shots']}-shot parameter shift against autodiff of the exact path:"), "",
+              ("| ansatz | shift pairs | parameter shift ms | first call s | exact ms | "
+              "first call s | ratio |"), "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in g["rows"]:
+        lines.append(f"| {r['ansatz']} | {r['shift_pairs']} | {r['ps_ms']:.1f} | "
+                     f"{r['ps_first_call_s']:.1f} | {r['exact_ms']:.2f} | "
+                     f"{r['exact_first_call_s']:.1f} | {r['ratio']:.0f}x |")
+    return "\n".join(lines)
 
 
 PS_PRESETS = ("skolik:2", "skolik:3", "skolik:4")

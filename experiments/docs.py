@@ -21,7 +21,9 @@ Block names: ``transfer/<recipe>-<backend>/<block>`` with ``<block>`` one of ``t
 ``--transfer`` run side by side); ``ensemble/summary``; ``ansatz_scaling/summary``
 (``--ansatz-scaling``); ``circuit_checks`` (``--circuit-checks``, the JSON of
 ``python -m experiments.circuit_checks``); ``benchmarks/floor`` (``--floor``, the JSON of
-``python -m benchmarks.floor``, in ``benchmarks/README.md``).
+``python -m benchmarks.floor``, in ``benchmarks/README.md``);
+``benchmarks/circuit_import_speed`` (``--circuit-import-speed``, the JSON of ``python -m
+benchmarks.circuit_import_speed``).
 """
 
 from __future__ import annotations
@@ -130,6 +132,16 @@ def floor_block(path: Path) -> dict[str, str]:
     return {"benchmarks/floor": markdown_table(data) + "\n"}
 
 
+def circuit_import_speed_block(path: Path) -> dict[str, str]:
+    """The tables of ``python -m benchmarks.circuit_import_speed``'s JSON."""
+    from benchmarks.circuit_import_speed import markdown_table
+
+    data = json.loads(path.read_text())
+    if data.get("benchmark") != "circuit_import_speed" or data.get("quick", True):
+        raise ValueError(f"{path} is not the JSON of a full benchmarks.circuit_import_speed run")
+    return {"benchmarks/circuit_import_speed": markdown_table(data) + "\n"}
+
+
 def _run_dir(text: str) -> Path:
     p = Path(text)
     if not p.is_dir():
@@ -150,6 +162,8 @@ def main(argv=None) -> int:
                    help="python -m experiments.circuit_checks's --out")
     p.add_argument("--floor", type=Path, default=None, metavar="JSON",
                    help="python -m benchmarks.floor's --out (fills benchmarks/README.md)")
+    p.add_argument("--circuit-import-speed", type=Path, default=None, metavar="JSON",
+                   help="python -m benchmarks.circuit_import_speed's --out")
     p.add_argument("--docs", type=_run_dir, default=ROOT / "docs",
                    help="the docs directory (default: the repository's docs/)")
     p.add_argument("--readme", type=Path, default=None,
@@ -170,7 +184,7 @@ def main(argv=None) -> int:
                 if not (args.ansatz_scaling / name).is_file():
                     raise ValueError(f"{args.ansatz_scaling} holds no {name}: not an "
                                      "ansatz-scaling run")
-        for f in (args.circuit_checks, args.floor):
+        for f in (args.circuit_checks, args.floor, args.circuit_import_speed):
             if f is not None and not f.is_file():
                 raise ValueError(f"{f} is not a file")
         figures = args.docs / "figures"
@@ -181,6 +195,8 @@ def main(argv=None) -> int:
             blocks.update(circuit_checks_block(args.circuit_checks))
         if args.floor is not None:
             blocks.update(floor_block(args.floor))
+        if args.circuit_import_speed is not None:
+            blocks.update(circuit_import_speed_block(args.circuit_import_speed))
         if args.ensemble is not None:
             blocks.update(ensemble_blocks(args.ensemble, figures))
         used = set()

@@ -172,3 +172,29 @@ def test_floor_fills_the_benchmarks_readme(tmp_path, capsys):
     js.write_text(json.dumps({**payload, "quick": True}))  # a smoke run's numbers: refused
     assert docs.main(["--floor", str(js), "--docs", str(docs_dir)]) == 2
     assert "not the JSON of a full benchmarks.floor run" in capsys.readouterr().err
+
+
+def test_circuit_import_speed_fills_its_tables(tmp_path, capsys):
+    payload = {"benchmark": "circuit_import_speed", "quick": False, "batch": 10000,
+               "random_circuits": [{"qubits": 1, "ops": 10, "qjax": 2e7, "pennylane": 4e6,
+                                    "ratio": 5.0},
+                                   {"qubits": 2, "ops": 16, "qjax": 1e7}],
+               "paper": {"from_qiskit": 6e7, "closed_form": 5e7, "ratio": 1.2},
+               "gradient": {"batch": 2500, "shots": 1024, "rows": [
+                   {"ansatz": "skolik:3", "qubits": 3, "shift_pairs": 33, "ps_ms": 272.0,
+                    "ps_first_call_s": 7.5, "exact_ms": 8.4, "exact_first_call_s": 6.0,
+                    "ratio": 32.4}]}}
+    js = tmp_path / "cis.json"
+    js.write_text(json.dumps(payload))
+    docs_dir = tmp_path / "docs"
+    docs_dir.mkdir()
+    (docs_dir / "c.md").write_text("<!-- generated: benchmarks/circuit_import_speed -->\nold\n"
+                                   "<!-- end generated -->\n")
+    assert docs.main(["--circuit-import-speed", str(js), "--docs", str(docs_dir)]) == 0
+    text = (docs_dir / "c.md").read_text()
+    assert "old" not in text and "| 1 qubit | 10 | 20M/s | 4M/s | 5.0x |" in text
+    assert "| 2 qubits | 16 | 10M/s | not installed | - |" in text
+    assert "| skolik:3 | 33 | 272.0 | 7.5 | 8.40 | 6.0 | 32x |" in text and "**1.20x**" in text
+    js.write_text(json.dumps({**payload, "quick": True}))
+    assert docs.main(["--circuit-import-speed", str(js), "--docs", str(docs_dir)]) == 2
+    assert "not the JSON of a full benchmarks.circuit_import_speed run" in capsys.readouterr().err
