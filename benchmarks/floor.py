@@ -4,6 +4,7 @@ arithmetic limit.
     python -m benchmarks.floor                    # the full study: 3 models x 50 seeds x 1500
     python -m benchmarks.floor --quick            # smoke test (seconds; figures meaningless)
     python -m benchmarks.floor --table runs/benchmarks/floor.json  # README table of a run
+    python -m benchmarks.floor --transfer         # + the transfer study's training, inference
 
 Per model it trains the study's configuration (``experiments.ensemble``'s tuned
 hyperparameters) with :func:`qjax.agents.train` and reports:
@@ -24,6 +25,13 @@ For the hybrid models the arithmetic is tiny; their floor is their circuit evalu
 the batched circuit rate measured here, plus the head FLOP at the matmul rate, plus the
 sequential control steps (each a loop iteration the batch cannot skip: the longest episode
 of each episode's batch) at the measured cost of one ``lax.while_loop`` iteration.
+
+With ``--transfer``, the same rows for the transfer study's training (``python -m
+experiments.transfer_matrix``'s paper recipe: ``hybrid_ps`` at 4096 shots, 10 seeds per
+f_train, 500 episodes), one f_train after another; then the CLI's way from scratch (the
+five ensembles at once, :func:`qjax.transfer.train_or_load`, into a fresh directory, then
+:func:`qjax.transfer.run_transfer` on fake-Adonis noise), its training and inference
+wall times.
 
 The machine is shared: the wall times swing with the load; the in-process ratios are the
 figures to quote. Writes ``runs/benchmarks/floor.json``.
@@ -242,6 +250,46 @@ def concurrent_study(args, seeds: list[int], alone: dict) -> dict:
             "identical": all(_same(got[m], alone[m]) for m in order)}
 
 
+def transfer_study(args, rates: dict, clock: _CompileClock, repeats: int) -> dict:
+    """The transfer study's training per f_train (:func:`bench_model` rows), then the CLI's
+    way from scratch: training at once, then inference (see the module docstring)."""
+    import tempfile
+
+    from qjax.parallel import default_workers
+    from qjax.transfer import (
+        PAPER_FREQUENCIES_HZ,
+        PAPER_SHOTS,
+        deployment_noise,
+        frequency_label,
+        recipe_config,
+        run_transfer,
+        train_or_load,
+    )
+
+    freqs = PAPER_FREQUENCIES_HZ[-2:] if args.quick else PAPER_FREQUENCIES_HZ
+    seeds = list(range(2 if args.quick else 10))
+    episodes = args.episodes if args.quick else None  # None: the recipe's 500
+    rows = {}
+    for f in freqs:
+        cfg = recipe_config("paper", f, episodes=episodes)
+        rows[f"{frequency_label(f)} Hz"], _ = bench_model("hybrid_ps", cfg, seeds, rates,
+                                                          clock, args.chunk, repeats)
+    noise, info = deployment_noise("paper")
+    with tempfile.TemporaryDirectory() as root:
+        t0 = time.perf_counter()
+        agents, _, _ = train_or_load("paper", freqs, seeds, Path(root), episodes=episodes,
+                                     progress=False, workers=default_workers())
+        t1 = time.perf_counter()
+        run_transfer(jax.random.key(0), agents, inference_frequencies_hz=freqs,
+                     shots=PAPER_SHOTS[:1] if args.quick else PAPER_SHOTS,
+                     episodes=1 if args.quick else 10, noise=noise, noise_info=info,
+                     progress=False)
+        t2 = time.perf_counter()
+    return {"seeds": len(seeds), "frequencies_hz": list(freqs), "rows": rows,
+            "one_after_another_s": sum(r["wall_s"] for r in rows.values()),
+            "train_s": t1 - t0, "inference_s": t2 - t1, "total_s": t2 - t0}
+
+
 def study_config(model: str, episodes: int) -> TrainConfig:
     from experiments.ensemble import TUNED, TUNED_FOR
 
@@ -260,6 +308,8 @@ def main(argv=None) -> dict:
     p.add_argument("--split", type=int, default=0, metavar="N",
                    help="also train each model as N concurrent batches of its seeds and "
                         "compare its results' distribution with the one-batch run's")
+    p.add_argument("--transfer", action="store_true",
+                   help="also time the transfer study (python -m experiments.transfer_matrix)")
     p.add_argument("--table", type=Path, default=None,
                    help="print the README table of a floor.json written earlier, and stop")
     args = p.parse_args(argv)
@@ -326,22 +376,36 @@ def main(argv=None) -> dict:
         print(f"[floor] study on {c['workers']} threads (the ensemble CLI's way): wall "
               f"{c['wall_s']:.1f} s (per model {c['per_model_wall_s']}); results equal the "
               f"one-at-a-time runs bit for bit: {c['identical']}", flush=True)
+    if args.transfer:
+        payload["transfer"] = t = transfer_study(args, rates, clock, repeats)
+        for name, r in t["rows"].items():
+            print(f"[floor] transfer f_train {name}: {r['useful_agent_steps']:.3g} agent-steps; "
+                  f"wall {r['wall_s']:.1f} s = compile {r['compile_s']:.1f} + rollout "
+                  f"{r['rollout_s']:.1f} + update {r['update_s']:.1f} + host "
+                  f"{r['host_s']:.1f}; floor {r['floor_s']:.2f} s", flush=True)
+        print(f"[floor] transfer study the CLI's way: training {t['train_s']:.1f} s, "
+              f"inference {t['inference_s']:.1f} s, total {t['total_s']:.1f} s", flush=True)
     write_json(args.out, payload)
     print(markdown_table(payload))
     return payload
 
 
-def markdown_table(payload: dict) -> str:
-    """The README's floor table from a ``floor.json`` payload (seconds, one row per model,
-    then the study's total)."""
-    rows = [("| model | agent-steps | wall s | compile s | rollout s | update s | host s "
+def _model_rows(first: str, models: dict) -> list[str]:
+    rows = [(f"| {first} | agent-steps | wall s | compile s | rollout s | update s | host s "
              "| GFLOP/s | floor s | wall / floor | shape floor s |"),
             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for model, r in payload["models"].items():
+    for model, r in models.items():
         rows.append(f"| {model} | {r['useful_agent_steps']:.3g} | {r['wall_s']:.1f} "
                     f"| {r['compile_s']:.1f} | {r['rollout_s']:.1f} | {r['update_s']:.1f} "
                     f"| {r['host_s']:.1f} | {r['achieved_gflops']:.1f} | {r['floor_s']:.1f} "
                     f"| {r['wall_over_floor']:.1f} | {r.get('shape_floor_s', float('nan')):.1f} |")
+    return rows
+
+
+def markdown_table(payload: dict) -> str:
+    """The README's floor table from a ``floor.json`` payload (seconds, one row per model,
+    then the study's total)."""
+    rows = _model_rows("model", payload["models"])
     rates = payload["rates"]
     if "threads" in payload:
         t = payload["threads"]
@@ -377,6 +441,15 @@ def markdown_table(payload: dict) -> str:
                 f"mat-vec {rates.get('matvec_gflops', float('nan')):.1f} GFLOP/s, exact circuits "
                 f"{rates['circuits_per_s']:.3g}/s, loop iteration "
                 f"{rates['loop_iteration_s'] * 1e6:.2f} us.")
+    if "transfer" in payload:
+        t = payload["transfer"]
+        rows.append(f"\nThe transfer study's training (`--transfer`; paper recipe, hybrid_ps, "
+                    f"4096 shots, {t['seeds']} seeds per f_train), one f_train after another "
+                    f"({t['one_after_another_s']:.0f} s in all):\n")
+        rows += _model_rows("f_train", t["rows"])
+        rows.append(f"\nThe transfer study the CLI's way, from scratch: training "
+                    f"{t['train_s']:.0f} s (the ensembles at once), inference "
+                    f"{t['inference_s']:.0f} s, **{t['total_s']:.0f} s** in all.")
     return "\n".join(rows)
 
 

@@ -136,8 +136,16 @@ def test_floor_quick(tmp_path):
 
     out = tmp_path / "floor.json"
     doc = floor.main(["--quick", "--models", "classical", "hybrid_exact", "--split", "2",
-                      "--out", str(out)])
+                      "--transfer", "--out", str(out)])
     _load(out)
+    t = doc["transfer"]  # --quick: the two highest f_train, 2 seeds each
+    assert list(t["rows"]) == ["50 Hz", "100 Hz"] and t["seeds"] == 2
+    for r in t["rows"].values():
+        assert r["useful_agent_steps"] > 0 and r["circuit_evaluations"] > 0
+        parts = r["compile_s"] + r["rollout_s"] + r["update_s"] + r["host_s"]
+        assert parts >= 0.99 * r["wall_s"]  # the split covers the whole wall time
+    assert t["total_s"] == pytest.approx(t["train_s"] + t["inference_s"])
+    assert "The transfer study the CLI's way, from scratch" in floor.markdown_table(doc)
     assert doc["concurrent"]["identical"] is True  # the models at once: the same results
     from qjax.agents.train import usable_cores
 
