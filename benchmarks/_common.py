@@ -145,6 +145,7 @@ def environment_info() -> dict[str, Any]:
         "python": platform.python_version(),
         "platform": platform.platform(),
         "machine": platform.machine(),
+        "cpu_model": cpu_model(),
         "cpu_count": os.cpu_count(),
     }
     import jax
@@ -153,6 +154,19 @@ def environment_info() -> dict[str, Any]:
     info["jax_backend"] = jax.default_backend()
     info["jax_devices"] = [str(d) for d in jax.devices()]
     return info
+
+
+def cpu_model() -> str | None:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else :func:`platform.processor`);
+    ``None`` where neither says."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
 
 
 def _module_name() -> str:
