@@ -489,10 +489,12 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             run on another thread is interrupted (:func:`qjax.parallel.train_concurrently`).
         rollout_threads: threads the classical models' episode loops run on at once
             (``Trainer.threaded_chunk``; the same results for any number; e.g.
-            :func:`usable_cores`). Off by default: each share and batch size is its own
-            program, so the threaded run compiles more than it saves on the full study
-            (``python -m benchmarks.floor`` times it against one thread). Unused with
-            ``sharding`` and by the hybrid models.
+            :func:`usable_cores`). Off by default: concurrent runs
+            (:func:`qjax.parallel.train_concurrently`, what the CLIs do) already fill the
+            cores, and threads on top of them oversubscribe the cores; each share size and
+            compacted batch size is also its own program to compile (``python -m
+            benchmarks.floor`` times it against one thread). Unused with ``sharding`` and
+            by the hybrid models.
     Returns:
         :class:`EnsembleResult`.
     """

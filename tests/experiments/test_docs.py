@@ -4,6 +4,7 @@ of a doc is untouched, figures are copied, a broken marker or a wrong directory 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -157,21 +158,11 @@ def test_floor_fills_the_benchmarks_readme(tmp_path, capsys):
                            "one_thread_wall_s": 111.0, "one_thread_compile_s": 9.0,
                            "speedup": 1.15, "identical": True},
                "study_wall_s": 150.0}
-    js = tmp_path / "floor.json"
-    js.write_text(json.dumps(payload))
-    docs_dir, bench = tmp_path / "docs", tmp_path / "benchmarks"
-    docs_dir.mkdir()
-    bench.mkdir()
-    (bench / "README.md").write_text("x\n<!-- generated: benchmarks/floor -->\nold\n"
-                                     "<!-- end generated -->\ny\n")
-    assert docs.main(["--floor", str(js), "--docs", str(docs_dir)]) == 0
-    text = (bench / "README.md").read_text()
-    assert "old" not in text and "| classical | 5.1e+06 | 98.7 |" in text
+    text = _fill_benchmark_block(tmp_path, capsys, "--floor", "floor", payload,
+                                 Path("benchmarks") / "README.md")
+    assert "| classical | 5.1e+06 | 98.7 |" in text
     assert "98.7 s, 10.0 s of it compiling (one thread: 9.0 s)" in text
-    assert "run takes **1.15x** its time" in text and text.endswith("<!-- end generated -->\ny\n")
-    js.write_text(json.dumps({**payload, "quick": True}))  # a smoke run's numbers: refused
-    assert docs.main(["--floor", str(js), "--docs", str(docs_dir)]) == 2
-    assert "not the JSON of a full benchmarks.floor run" in capsys.readouterr().err
+    assert "run takes **1.15x** its time" in text
 
 
 def test_circuit_import_speed_fills_its_tables(tmp_path, capsys):
@@ -184,17 +175,29 @@ def test_circuit_import_speed_fills_its_tables(tmp_path, capsys):
                    {"ansatz": "skolik:3", "qubits": 3, "shift_pairs": 33, "ps_ms": 272.0,
                     "ps_first_call_s": 7.5, "exact_ms": 8.4, "exact_first_call_s": 6.0,
                     "ratio": 32.4}]}}
-    js = tmp_path / "cis.json"
-    js.write_text(json.dumps(payload))
-    docs_dir = tmp_path / "docs"
-    docs_dir.mkdir()
-    (docs_dir / "c.md").write_text("<!-- generated: benchmarks/circuit_import_speed -->\nold\n"
-                                   "<!-- end generated -->\n")
-    assert docs.main(["--circuit-import-speed", str(js), "--docs", str(docs_dir)]) == 0
-    text = (docs_dir / "c.md").read_text()
-    assert "old" not in text and "| 1 qubit | 10 | 20M/s | 4M/s | 5.0x |" in text
+    text = _fill_benchmark_block(tmp_path, capsys, "--circuit-import-speed",
+                                 "circuit_import_speed", payload, Path("docs") / "c.md")
+    assert "| 1 qubit | 10 | 20M/s | 4M/s | 5.0x |" in text
     assert "| 2 qubits | 16 | 10M/s | not installed | - |" in text
     assert "| skolik:3 | 33 | 272.0 | 7.5 | 8.40 | 6.0 | 32x |" in text and "**1.20x**" in text
-    js.write_text(json.dumps({**payload, "quick": True}))
-    assert docs.main(["--circuit-import-speed", str(js), "--docs", str(docs_dir)]) == 2
-    assert "not the JSON of a full benchmarks.circuit_import_speed run" in capsys.readouterr().err
+
+
+def _fill_benchmark_block(tmp_path, capsys, flag, name, payload, doc):
+    """Fill ``benchmarks/<name>``'s block in ``tmp_path / doc`` from ``payload`` as the
+    JSON of ``flag``; check that nothing else changed and that a ``--quick`` payload is
+    refused. Returns the filled text."""
+    js = tmp_path / f"{name}.json"
+    js.write_text(json.dumps(payload))
+    docs_dir = tmp_path / "docs"
+    docs_dir.mkdir(exist_ok=True)
+    path = tmp_path / doc
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(f"x\n<!-- generated: benchmarks/{name} -->\nold\n<!-- end generated -->\ny\n")
+    assert docs.main([flag, str(js), "--docs", str(docs_dir)]) == 0
+    text = path.read_text()
+    assert "old" not in text and text.startswith("x\n<!-- generated")
+    assert text.endswith("<!-- end generated -->\ny\n")
+    js.write_text(json.dumps({**payload, "quick": True}))  # a smoke run's numbers: refused
+    assert docs.main([flag, str(js), "--docs", str(docs_dir)]) == 2
+    assert f"not the JSON of a full benchmarks.{name} run" in capsys.readouterr().err
+    return text
