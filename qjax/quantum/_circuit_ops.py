@@ -17,14 +17,16 @@ import numpy as np
 
 from qjax import validate
 from qjax.quantum import _simulate as sim
+from qjax.quantum.circuit import _REDUCE_EXACT_ABOVE
 from qjax.quantum.circuits import Angle, Op
+from qjax.quantum.device_noise import noisy_probs
 from qjax.quantum.sampling import binomial
 
 SHIFT = math.pi / 2
 
 
-def angles(circuit, x, w):
-    """``(A (P, B), batch shape)`` from inputs ``x (..., n_inputs)`` and ``w (n_weights,)``."""
+def _inputs(circuit, x, w):
+    """``(x (B, n_inputs), w, batch shape)``, checked."""
     w = jnp.asarray(w if w is not None else jnp.zeros((0,)))
     if not jnp.issubdtype(w.dtype, jnp.floating):
         w = w.astype(jnp.zeros(()).dtype)
@@ -35,17 +37,35 @@ def angles(circuit, x, w):
         raise ValueError(f"inputs must have a last axis of size {circuit.n_inputs}, got "
                          f"shape {x.shape}")
     batch = x.shape[:-1]
-    size = math.prod(batch)
-    xf = x.reshape((size, circuit.n_inputs)).T  # (n_inputs, B)
-    rows = []
-    for op in circuit.ops:
-        a = op.angle
-        if a is None or a.source == "const":
-            continue
-        v = xf[a.index] if a.source == "input" else jnp.broadcast_to(w[a.index], (size,))
-        rows.append(a.offset + a.coeff * v)
+    return x.reshape((math.prod(batch), circuit.n_inputs)), w, batch
+
+
+def _variable(circuit):
+    return [op.angle for op in circuit.ops
+            if op.angle is not None and op.angle.source != "const"]
+
+
+def _angle_rows(circuit, xf, w):
+    """The variable angles ``offset + coeff * v`` (op order): a ``(B,)`` row for an input's,
+    a scalar for a weight's."""
+    return [a.offset + a.coeff * (xf[:, a.index] if a.source == "input" else w[a.index])
+            for a in _variable(circuit)]
+
+
+def angles(circuit, x, w):
+    """``(A (P, B), batch shape)`` from inputs ``x (..., n_inputs)`` and ``w (n_weights,)``."""
+    xf, w, batch = _inputs(circuit, x, w)
+    size = xf.shape[0]
+    rows = [jnp.broadcast_to(r, (size,)) for r in _angle_rows(circuit, xf, w)]
     A = jnp.stack(rows) if rows else jnp.zeros((0, size), w.dtype)
     return A, batch
+
+
+def _rows(values, size, dtype, axis=0):
+    """Stack a list of ``(B,)`` arrays and Python floats: ``(len, B)`` (``axis=1``:
+    ``(B, len)``)."""
+    return jnp.stack([jnp.broadcast_to(jnp.asarray(v, dtype), (size,)) for v in values],
+                     axis=axis)
 
 
 def to_batch(out, batch):
@@ -60,22 +80,65 @@ def _qubit_signs(n, pairs):
     return np.stack(z + [z[i] * z[j] for i, j in pairs])
 
 
+def _ideal_outputs(circuit, sc, pairs, size, dtype):
+    """Exact ``<Z_i>`` (and ``<Z_i Z_j>``) of the ideal circuit, ``(B, n_out)``, from its
+    ops' half-angle sines ``sc``."""
+    n = circuit.n_qubits
+    if n == 1 and not pairs:
+        return _rows([sim.z_single(circuit, sc)], size, dtype).reshape(size, 1)
+    signs = _qubit_signs(n, pairs).reshape(-1, 2 ** n, order="F")  # (n_out, k)
+    p = _rows(sim.ideal_probs(circuit, sc), size, dtype, axis=1)  # (B, k)
+    return p @ jnp.asarray(signs.T, dtype)
+
+
 def outputs(circuit, A, noise, pairs):
     """Exact ``<Z_i>`` (and ``<Z_i Z_j>``), ``(n_out, B)``."""
-    if circuit.n_qubits == 1 and noise is None and not pairs:
-        return sim.z_single(circuit, A)[None]
-    p = sim.probs(circuit, A, noise)
+    if noise is None:
+        return _ideal_outputs(circuit, sim._half_sincos(circuit, A), pairs, A.shape[1],
+                              A.dtype).T
+    p = noisy_probs(circuit, A, noise)
     signs = _qubit_signs(circuit.n_qubits, pairs)
     return jnp.tensordot(signs.astype(p.dtype), p, axes=circuit.n_qubits)
+
+
+def exact(circuit, x, w, noise, pairs):
+    """:meth:`Circuit.expval`'s outputs ``batch + (n_out,)``.
+
+    Ideal circuits take the sines of a weight's angle once (not per batch element) and
+    branch once on whether any half-angle can leave the sine polynomial's range (a bound
+    from ``max |x|``, so no angle row is stored): XLA's ``sin``/``cos`` (not vectorised on
+    CPU) run only then. Under ``vmap`` the branch is a select: both sides run."""
+    if noise is not None:
+        A, batch = angles(circuit, x, w)
+        return to_batch(outputs(circuit, A, noise, pairs), batch)
+    xf, w, batch = _inputs(circuit, x, w)
+    size, dtype = xf.shape[0], w.dtype
+    variable = _variable(circuit)
+    v_max = jnp.concatenate([jnp.max(jnp.abs(xf), axis=0, initial=0.0), jnp.abs(w)])
+    index = np.array([a.index + (circuit.n_inputs if a.source == "weight" else 0)
+                      for a in variable], int)
+    bound = (np.array([abs(a.offset) for a in variable])
+             + np.array([abs(a.coeff) for a in variable]) * v_max[index])
+    large = ~jnp.all(0.5 * bound <= _REDUCE_EXACT_ABOVE)  # NaN: the exact path too
+
+    def sines(large, xf, w):
+        return [sim.half_sincos(r, large) for r in _angle_rows(circuit, xf, w)]
+
+    # the sines are the branch's outputs: stored once, read by the gates' kernels (fused
+    # into them, XLA would recompute them in each kernel it splits a long circuit into)
+    stored = jax.lax.cond(large, partial(sines, True), partial(sines, False), xf, w)
+    sc = sim._per_op(circuit, iter(stored))
+    out = _ideal_outputs(circuit, sc, pairs, size, dtype)
+    return out.reshape(batch + (out.shape[-1],))
 
 
 def flat_probs(circuit, A, noise):
     """``(2^n, B)`` in Qiskit's bitstring order (qubit 0 least significant)."""
     n = circuit.n_qubits
     if n == 1 and noise is None:
-        p1 = 0.5 * (1.0 - sim.z_single(circuit, A))
-        return jnp.stack([1.0 - p1, p1])
-    p = sim.probs(circuit, A, noise)
+        p1 = 0.5 * (1.0 - sim.z_single(circuit, sim._half_sincos(circuit, A)))
+        return _rows([1.0 - p1, p1], A.shape[1], A.dtype)
+    p = sim.statevector_probs(circuit, A) if noise is None else noisy_probs(circuit, A, noise)
     return jnp.transpose(p, tuple(range(n - 1, -1, -1)) + (n,)).reshape(2 ** n, -1)
 
 

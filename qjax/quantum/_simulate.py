@@ -1,11 +1,16 @@
-"""Simulators of a :class:`qjax.quantum.circuits.Circuit` on an angle array ``A (P, B)``:
-one row per variable angle (the ops whose angle reads an input or a weight, in op order),
-the batch ``B`` last. Private: :class:`~qjax.quantum.circuits.Circuit` is the interface.
+"""Simulators of a :class:`qjax.quantum.circuits.Circuit` from its ops' half-angle sines
+and cosines (:func:`_half_sincos` of an angle array ``A (P, B)``: one row per variable
+angle, the ops whose angle reads an input or a weight, in op order, the batch ``B`` last).
+Private: :class:`~qjax.quantum.circuits.Circuit` is the interface.
 
 * :func:`z_single`: one qubit, the product of unit quaternions (closed form).
-* :func:`probs`: outcome probabilities ``(2,) * n + (B,)`` (axis i = qubit i) from the
-  statevector, or from the density matrix with :class:`~qjax.quantum.device_noise.DeviceNoise`
-  (channels after each native gate, then the readout confusion).
+* :func:`ideal_probs`: the outcome probabilities of an ideal circuit, from its amplitudes
+  as a list of batch arrays (:func:`amplitudes`): the exact outputs.
+* :func:`statevector_probs`: the same from a statevector tensor ``(2,) * n + (B,)``: what
+  the shot estimates sample from.
+* :func:`density_step`: one op on a density matrix ``(2,) * 2n + (B,)``, for
+  :func:`qjax.quantum.device_noise.noisy_probs` (channels after each native gate, then the
+  readout confusion).
 """
 
 from __future__ import annotations
@@ -35,10 +40,10 @@ FIXED_Q = {
 }
 
 
-def _half_sincos(circuit, A):
-    """Per op: ``(sin(a/2), cos(a/2))`` (floats for constant angles, ``(B,)`` arrays else)."""
-    out, row = [], 0
-    s_all, c_all = sincos(0.5 * A) if A.shape[0] else (None, None)
+def _per_op(circuit, variable):
+    """Per op: None (no angle), ``(sin(a/2), cos(a/2))`` as floats for a constant angle, or
+    the next item of ``variable`` (an iterator over the variable angles' pairs)."""
+    out = []
     for op in circuit.ops:
         if op.angle is None:
             out.append(None)
@@ -46,9 +51,31 @@ def _half_sincos(circuit, A):
             a = 0.5 * op.angle.offset
             out.append((math.sin(a), math.cos(a)))
         else:
-            out.append((s_all[row], c_all[row]))
-            row += 1
+            out.append(next(variable))
     return out
+
+
+def _half_sincos(circuit, A):
+    """Per op: ``(sin(a/2), cos(a/2))`` (floats for constant angles, ``(B,)`` arrays else),
+    from the angle array ``A (P, B)`` by :func:`~qjax.quantum.circuit.sincos` (the sines
+    are computed, and stored, once)."""
+    s_all, c_all = sincos(0.5 * A) if A.shape[0] else (None, None)
+    return _per_op(circuit, ((s_all[r], c_all[r]) for r in range(A.shape[0])))
+
+
+def half_sincos(angle, large):
+    """``(sin(a/2), cos(a/2))`` of an angle array by the polynomial of
+    :func:`~qjax.quantum.circuit.sincos` (in the consumer's kernel, not stored); ``large``:
+    whether some half-angle may exceed the polynomial's range (then XLA's ``sin``/``cos``
+    where one does, exactly as ``sincos``)."""
+    from qjax.quantum.circuit import _REDUCE_EXACT_ABOVE, _sincos_poly
+
+    h = 0.5 * angle
+    if not large:
+        return _sincos_poly(h)
+    big = jnp.abs(h) > _REDUCE_EXACT_ABOVE
+    s, c = _sincos_poly(jnp.where(big, 0.0, h))
+    return jnp.where(big, jnp.sin(h), s), jnp.where(big, jnp.cos(h), c)
 
 
 # ---------------------------------------------------------------- single qubit (quaternions)
@@ -89,15 +116,15 @@ def _op_quaternion(op, sc):
     return tuple(q)
 
 
-def z_single(circuit, A):
-    """<Z> of a one-qubit circuit, shape ``(B,)``: ``w^2 + z^2 - x^2 - y^2`` of the gates'
-    quaternion product (constant gates fold into Python floats at trace time)."""
+def z_single(circuit, sc):
+    """<Z> of a one-qubit circuit from its ops' half-angle sines ``sc`` (a ``(B,)`` array,
+    or a float if no angle is variable): ``w^2 + z^2 - x^2 - y^2`` of the gates' quaternion
+    product (constant gates fold into Python floats at trace time)."""
     q = (1.0, 0.0, 0.0, 0.0)
-    for op, sc in zip(circuit.ops, _half_sincos(circuit, A)):
-        q = _qmul(_op_quaternion(op, sc), q)
+    for op, t in zip(circuit.ops, sc):
+        q = _qmul(_op_quaternion(op, t), q)
     w, x, y, z = q
-    z_val = _s(_m(w, w), _m(z, z), _neg(_m(x, x)), _neg(_m(y, y)))
-    return jnp.broadcast_to(jnp.asarray(z_val, A.dtype), A.shape[1:])
+    return _s(_m(w, w), _m(z, z), _neg(_m(x, x)), _neg(_m(y, y)))
 
 
 # ---------------------------------------------------------------- state / density tensors
@@ -149,7 +176,107 @@ def _apply2(t, op, sc, n, side):
     return t * (c - (1j if side == 0 else -1j) * s * _zz_sign(t.ndim, a, b))
 
 
-def _statevector(circuit, A):
+# ---------------------------------------------------------------- ideal statevector
+# The ideal state is a list of its 2^n amplitudes, amplitude k = sum_i b_i 2^i (Qiskit's
+# order), each a pair (real, imaginary) of ``(B,)`` arrays or Python floats (0.0 where it
+# is zero at trace time, as in the quaternion helpers above). Every gate is then
+# elementwise arithmetic on whole amplitudes, read at the same batch index, so XLA runs
+# the circuit in one fused loop over the batch without recomputing any gate: the state of
+# one batch element stays in registers, and memory is read once (the angles) and written
+# once (the outputs).
+
+
+def _cmul(a, b):
+    (ar, ai), (br, bi) = a, b
+    return _s(_m(ar, br), _neg(_m(ai, bi))), _s(_m(ar, bi), _m(ai, br))
+
+
+def _cadd(a, b):
+    return _s(a[0], b[0]), _s(a[1], b[1])
+
+
+def _is_zero(t):
+    return isinstance(t, float) and t == 0.0
+
+
+def _is_z_rotation(quat):
+    """Whether a quaternion is statically a Z rotation: it commutes with CZ, RZZ and a
+    measurement in Z."""
+    return _is_zero(quat[1]) and _is_zero(quat[2])
+
+
+def _gate_1q(amps, q, quat):
+    """``w I - i (x X + y Y + z Z)`` on qubit ``q``."""
+    w, x, y, z = quat
+    u00, u01, u10, u11 = (w, _neg(z)), (_neg(y), _neg(x)), (y, _neg(x)), (w, z)
+    out, bit = list(amps), 1 << q
+    for k in range(len(amps)):
+        if not k & bit:
+            a, b = amps[k], amps[k | bit]
+            out[k] = _cadd(_cmul(u00, a), _cmul(u01, b))
+            out[k | bit] = _cadd(_cmul(u10, a), _cmul(u11, b))
+    return out
+
+
+def _gate_2q(amps, op, sc):
+    ba, bb = (1 << q for q in op.qubits)
+    if op.kind == "cx":  # flip the target where the control bit is 1
+        return [amps[k ^ bb] if k & ba else amps[k] for k in range(len(amps))]
+    if op.kind == "cz":
+        return [(_neg(a[0]), _neg(a[1])) if (k & ba and k & bb) else a
+                for k, a in enumerate(amps)]
+    s, c = sc  # rzz: exp(-i a Z Z / 2) = cos(a/2) - i sin(a/2) z_a z_b
+    return [_cmul((c, _neg(s) if bool(k & ba) == bool(k & bb) else s), a)
+            for k, a in enumerate(amps)]
+
+
+def amplitudes(circuit, sc):
+    """The final state of an ideal circuit from ``|0...0>`` as its amplitude list (above),
+    from its ops' half-angle sines ``sc`` (:func:`_half_sincos`).
+
+    Runs of single-qubit gates on a qubit are merged into one quaternion (a product per
+    batch element where an angle is variable, folded at trace time where none is) and
+    applied when a two-qubit gate needs that qubit or at the end; pending Z rotations pass
+    CZ and RZZ (both diagonal), and those left at the end are dropped (they change phases,
+    not probabilities): the amplitudes are exact up to those final phases."""
+    n = circuit.n_qubits
+    amps = [(0.0, 0.0)] * (2 ** n)
+    amps[0] = (1.0, 0.0)
+    pending = [None] * n
+
+    def flush(amps, q):
+        quat, pending[q] = pending[q], None
+        return amps if quat is None else _gate_1q(amps, q, quat)
+
+    for op, t in zip(circuit.ops, sc):
+        if len(op.qubits) == 1:
+            q, g = op.qubits[0], _op_quaternion(op, t)
+            pending[q] = g if pending[q] is None else _qmul(g, pending[q])
+            continue
+        for q in op.qubits:
+            if not (op.kind in ("cz", "rzz") and pending[q] is not None
+                    and _is_z_rotation(pending[q])):
+                amps = flush(amps, q)
+        amps = _gate_2q(amps, op, t)
+    for q in range(n):
+        if pending[q] is not None and not _is_z_rotation(pending[q]):
+            amps = flush(amps, q)
+    return amps
+
+
+def ideal_probs(circuit, sc):
+    """``P(k)`` of an ideal circuit as a list over bitstrings k (Qiskit's order), each a
+    ``(B,)`` array or a Python float (0.0 where the amplitude is zero at trace time)."""
+    return [_s(_m(re, re), _m(im, im)) for re, im in amplitudes(circuit, sc)]
+
+
+def statevector_probs(circuit, A):
+    """P(outcome) of an ideal circuit as ``(2,) * n + (B,)`` (axis i = qubit i), from a
+    complex statevector ``(2,) * n + (B,)`` rewritten once per gate (one kernel each).
+
+    What the shot estimates sample from: kernels that read a row of these probabilities
+    (the sampler's) cannot pull the simulation in and recompute it, as they would with the
+    fused amplitude list (measured: the 1024-shot skolik:2 weight gradient about 10x slower)."""
     n, batch = circuit.n_qubits, A.shape[1:]
     cdt = jnp.result_type(A.dtype, jnp.complex64)
     psi = jnp.zeros((2,) * n + batch, cdt).at[(0,) * n].set(1.0)
@@ -161,17 +288,7 @@ def _statevector(circuit, A):
         # one kernel per gate: XLA would otherwise fuse the whole chain and recompute each
         # gate's output once per slice that reads it (2x per gate)
         psi = jax.lax.optimization_barrier(psi)
-    return psi
-
-
-def probs(circuit, A, noise=None):
-    """P(outcome) as ``(2,) * n + (B,)`` (axis i = qubit i), float."""
-    if noise is None:
-        psi = _statevector(circuit, A)
-        return jnp.real(psi) ** 2 + jnp.imag(psi) ** 2
-    from qjax.quantum.device_noise import noisy_probs
-
-    return noisy_probs(circuit, A, noise)
+    return jnp.real(psi) ** 2 + jnp.imag(psi) ** 2
 
 
 def density_step(rho, op, sc, n):

@@ -11,11 +11,14 @@ Gates (Qiskit's definitions): ``h, x, y, z, s, sdg, t, tdg, sx, sxdg, id`` (fixe
 phase), ``cz, cx, rzz``. ``barrier`` and final ``measure`` are skipped (every qubit is
 measured in Z at the end).
 
-Simulation keeps the batch as the *last* axis of the state, so every gate is elementwise
-arithmetic on slices that XLA fuses: a statevector ``(2,) * n + (B,)`` for ideal circuits,
-a density matrix ``(2,) * 2n + (B,)`` under :class:`~qjax.quantum.device_noise.DeviceNoise`,
-and for a single qubit the closed form: the product of the gates as unit quaternions
-(SU(2) up to a global phase), ``<Z> = w^2 + z^2 - x^2 - y^2``. Angles in radians.
+Simulation keeps the batch as the *last* axis, so every gate is elementwise arithmetic
+that XLA fuses. One qubit: the closed form, the product of the gates as unit quaternions
+(SU(2) up to a global phase), ``<Z> = w^2 + z^2 - x^2 - y^2``. Exact outputs of several
+qubits: the statevector as a list of its amplitudes, each a batch array, with each run of
+single-qubit gates on a qubit merged into one quaternion (one fused loop over the batch).
+Shot estimates sample from a statevector tensor ``(2,) * n + (B,)`` rewritten once per
+gate, and under :class:`~qjax.quantum.device_noise.DeviceNoise` from a density matrix
+``(2,) * 2n + (B,)``. Angles in radians.
 Qubit ``i`` is Qiskit's qubit ``i``; bitstring index ``k = sum_i b_i 2^i`` (Qiskit's order).
 """
 
@@ -210,8 +213,7 @@ class Circuit:
         """
         from qjax.quantum import _circuit_ops as co
 
-        A, batch = co.angles(self, x, w)
-        return co.to_batch(co.outputs(self, A, noise, self._pairs(pairs, noise)), batch)
+        return co.exact(self, x, w, noise, self._pairs(pairs, noise))
 
     def probs(self, x, w, *, noise=None):
         """P(bitstring k), ``k = sum_i b_i 2^i`` (Qiskit's order), shape ``(..., 2^n)``."""
