@@ -102,17 +102,25 @@ def outputs(circuit, A, noise, pairs):
 
 
 def exact(circuit, x, w, noise, pairs):
-    """:meth:`Circuit.expval`'s outputs ``batch + (n_out,)``.
-
-    Ideal circuits take the sines of a weight's angle once (not per batch element) and
-    branch once on whether any half-angle can leave the sine polynomial's range (a bound
-    from ``max |x|``, so no angle row is stored): XLA's ``sin``/``cos`` (not vectorised on
-    CPU) run only then. Under ``vmap`` the branch is a select: both sides run."""
+    """:meth:`Circuit.expval`'s outputs ``batch + (n_out,)``."""
     if noise is not None:
         A, batch = angles(circuit, x, w)
         return to_batch(outputs(circuit, A, noise, pairs), batch)
     xf, w, batch = _inputs(circuit, x, w)
-    size, dtype = xf.shape[0], w.dtype
+    if circuit.n_qubits == 1 and not pairs:
+        out = _fused(circuit, pairs, xf, w)  # the closed form: autodiff stays small
+    else:
+        out = _fused_with_tensor_vjp(circuit, pairs, xf, w)
+    return out.reshape(batch + (out.shape[-1],))
+
+
+def _fused(circuit, pairs, xf, w):
+    """The ideal outputs ``(B, n_out)`` from ``(x (B, n_inputs), w)`` by the amplitude list.
+
+    The sines of a weight's angle are taken once (not per batch element), and the program
+    branches once on whether any half-angle can leave the sine polynomial's range (a bound
+    from ``max |x|``, so no angle row is stored): XLA's ``sin``/``cos`` (not vectorised on
+    CPU) run only then. Under ``vmap`` the branch is a select: both sides run."""
     variable = _variable(circuit)
     v_max = jnp.concatenate([jnp.max(jnp.abs(xf), axis=0, initial=0.0), jnp.abs(w)])
     index = np.array([a.index + (circuit.n_inputs if a.source == "weight" else 0)
@@ -128,8 +136,37 @@ def exact(circuit, x, w, noise, pairs):
     # into them, XLA would recompute them in each kernel it splits a long circuit into)
     stored = jax.lax.cond(large, partial(sines, True), partial(sines, False), xf, w)
     sc = sim._per_op(circuit, iter(stored))
-    out = _ideal_outputs(circuit, sc, pairs, size, dtype)
-    return out.reshape(batch + (out.shape[-1],))
+    return _ideal_outputs(circuit, sc, pairs, xf.shape[0], w.dtype)
+
+
+def _tensor_outputs(circuit, pairs, xf, w):
+    """:func:`_fused`'s outputs by the per-gate statevector tensor (what its VJP runs)."""
+    size = xf.shape[0]
+    rows = [jnp.broadcast_to(r, (size,)) for r in _angle_rows(circuit, xf, w)]
+    A = jnp.stack(rows) if rows else jnp.zeros((0, size), w.dtype)
+    p = sim.statevector_probs(circuit, A)
+    signs = _qubit_signs(circuit.n_qubits, pairs)
+    return jnp.tensordot(signs.astype(p.dtype), p, axes=circuit.n_qubits).T
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0, 1))
+def _fused_with_tensor_vjp(circuit, pairs, xf, w):
+    """:func:`_fused`, whose VJP is autodiff of :func:`_tensor_outputs` (the same function):
+    XLA compiles the reverse pass of the amplitude list's program, 2^n arrays per gate,
+    far slower than the tensor's (skolik:3's weight gradient: 66 s against 8 s)."""
+    return _fused(circuit, pairs, xf, w)
+
+
+def _fused_fwd(circuit, pairs, xf, w):
+    return _fused(circuit, pairs, xf, w), (xf, w)
+
+
+def _fused_bwd(circuit, pairs, res, g):
+    _, vjp = jax.vjp(partial(_tensor_outputs, circuit, pairs), *res)
+    return vjp(g)
+
+
+_fused_with_tensor_vjp.defvjp(_fused_fwd, _fused_bwd)
 
 
 def flat_probs(circuit, A, noise):
