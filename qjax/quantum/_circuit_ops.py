@@ -17,7 +17,6 @@ import numpy as np
 
 from qjax import validate
 from qjax.quantum import _simulate as sim
-from qjax.quantum.circuit import _REDUCE_EXACT_ABOVE
 from qjax.quantum.circuits import Angle, Op
 from qjax.quantum.device_noise import noisy_probs
 from qjax.quantum.sampling import binomial
@@ -52,13 +51,17 @@ def _angle_rows(circuit, xf, w):
             for a in _variable(circuit)]
 
 
+def _angle_array(circuit, xf, w):
+    """``A (P, B)``: the variable angles, one row per op."""
+    size = xf.shape[0]
+    rows = [jnp.broadcast_to(r, (size,)) for r in _angle_rows(circuit, xf, w)]
+    return jnp.stack(rows) if rows else jnp.zeros((0, size), w.dtype)
+
+
 def angles(circuit, x, w):
     """``(A (P, B), batch shape)`` from inputs ``x (..., n_inputs)`` and ``w (n_weights,)``."""
     xf, w, batch = _inputs(circuit, x, w)
-    size = xf.shape[0]
-    rows = [jnp.broadcast_to(r, (size,)) for r in _angle_rows(circuit, xf, w)]
-    A = jnp.stack(rows) if rows else jnp.zeros((0, size), w.dtype)
-    return A, batch
+    return _angle_array(circuit, xf, w), batch
 
 
 def _rows(values, size, dtype, axis=0):
@@ -117,34 +120,14 @@ def exact(circuit, x, w, noise, pairs):
 def _fused(circuit, pairs, xf, w):
     """The ideal outputs ``(B, n_out)`` from ``(x (B, n_inputs), w)`` by the amplitude list.
 
-    The sines of a weight's angle are taken once (not per batch element), and the program
-    branches once on whether any half-angle can leave the sine polynomial's range (a bound
-    from ``max |x|``, so no angle row is stored): XLA's ``sin``/``cos`` (not vectorised on
-    CPU) run only then. Under ``vmap`` the branch is a select: both sides run."""
-    variable = _variable(circuit)
-    v_max = jnp.concatenate([jnp.max(jnp.abs(xf), axis=0, initial=0.0), jnp.abs(w)])
-    index = np.array([a.index + (circuit.n_inputs if a.source == "weight" else 0)
-                      for a in variable], int)
-    bound = (np.array([abs(a.offset) for a in variable])
-             + np.array([abs(a.coeff) for a in variable]) * v_max[index])
-    large = ~jnp.all(0.5 * bound <= _REDUCE_EXACT_ABOVE)  # NaN: the exact path too
-
-    def sines(large, xf, w):
-        return [sim.half_sincos(r, large) for r in _angle_rows(circuit, xf, w)]
-
-    # the sines are the branch's outputs: stored once, read by the gates' kernels (fused
-    # into them, XLA would recompute them in each kernel it splits a long circuit into)
-    stored = jax.lax.cond(large, partial(sines, True), partial(sines, False), xf, w)
-    sc = sim._per_op(circuit, iter(stored))
+    The sines of a weight's angle are taken once (not per batch element)."""
+    sc = sim._per_op(circuit, iter([sim.half_sincos(r) for r in _angle_rows(circuit, xf, w)]))
     return _ideal_outputs(circuit, sc, pairs, xf.shape[0], w.dtype)
 
 
 def _tensor_outputs(circuit, pairs, xf, w):
     """:func:`_fused`'s outputs by the per-gate statevector tensor (what its VJP runs)."""
-    size = xf.shape[0]
-    rows = [jnp.broadcast_to(r, (size,)) for r in _angle_rows(circuit, xf, w)]
-    A = jnp.stack(rows) if rows else jnp.zeros((0, size), w.dtype)
-    p = sim.statevector_probs(circuit, A)
+    p = sim.statevector_probs(circuit, _angle_array(circuit, xf, w))
     signs = _qubit_signs(circuit.n_qubits, pairs)
     return jnp.tensordot(signs.astype(p.dtype), p, axes=circuit.n_qubits).T
 

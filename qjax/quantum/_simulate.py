@@ -63,19 +63,9 @@ def _half_sincos(circuit, A):
     return _per_op(circuit, ((s_all[r], c_all[r]) for r in range(A.shape[0])))
 
 
-def half_sincos(angle, large):
-    """``(sin(a/2), cos(a/2))`` of an angle array by the polynomial of
-    :func:`~qjax.quantum.circuit.sincos` (in the consumer's kernel, not stored); ``large``:
-    whether some half-angle may exceed the polynomial's range (then XLA's ``sin``/``cos``
-    where one does, exactly as ``sincos``)."""
-    from qjax.quantum.circuit import _REDUCE_EXACT_ABOVE, _sincos_poly
-
-    h = 0.5 * angle
-    if not large:
-        return _sincos_poly(h)
-    big = jnp.abs(h) > _REDUCE_EXACT_ABOVE
-    s, c = _sincos_poly(jnp.where(big, 0.0, h))
-    return jnp.where(big, jnp.sin(h), s), jnp.where(big, jnp.cos(h), c)
+def half_sincos(angle):
+    """``(sin(a/2), cos(a/2))`` of an angle array, by :func:`~qjax.quantum.circuit.sincos`."""
+    return sincos(0.5 * angle)
 
 
 # ---------------------------------------------------------------- single qubit (quaternions)

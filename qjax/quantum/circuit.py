@@ -92,18 +92,13 @@ def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     x = jnp.asarray(x)
     if x.dtype != jnp.float32:
         return jnp.sin(x), jnp.cos(x)
-    # The polynomial runs on every element (it sees 0 where |x| is large, so neither its
-    # value nor its gradient there is inf or NaN); XLA's sin/cos (not vectorised on CPU:
-    # ~7x the polynomial's time) run only when some element needs them: a branch on the
-    # whole array, which under vmap (a batched predicate) becomes selects around both.
-    # Either way every value in the normal range is the polynomial's, bit for bit.
+    # selects around the polynomial, not a branch: the polynomial's fused program (and so
+    # every value in the normal range, bit for bit) stays as it is, and XLA's exact sin/cos
+    # fuse into the same kernel (training runs measured no slower). The polynomial sees 0
+    # where |x| is large, so neither its value nor its gradient there is inf or NaN.
     big = jnp.abs(x) > _REDUCE_EXACT_ABOVE
     s, c = _sincos_poly(jnp.where(big, 0.0, x))
-
-    def exact(s, c):
-        return jnp.where(big, jnp.sin(x), s), jnp.where(big, jnp.cos(x), c)
-
-    return jax.lax.cond(jnp.any(big), exact, lambda s, c: (s, c), s, c)
+    return jnp.where(big, jnp.sin(x), s), jnp.where(big, jnp.cos(x), c)
 
 
 def expval(beta: jax.Array, theta: jax.Array) -> jax.Array:

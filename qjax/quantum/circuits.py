@@ -210,6 +210,10 @@ class Circuit:
             noise: a :class:`~qjax.quantum.device_noise.DeviceNoise` (the read-out
                 expectation under device noise) or None (ideal).
             pairs: qubit pairs for ``<Z_i Z_j>``.
+
+        Differentiable for ``x`` and ``w`` in reverse mode (``jax.grad``, ``jax.vjp``);
+        the ideal circuits of several qubits have no forward mode (``jax.jvp``): their
+        VJP is a ``custom_vjp`` (autodiff of the per-gate statevector tensor).
         """
         from qjax.quantum import _circuit_ops as co
 
