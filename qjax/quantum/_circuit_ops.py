@@ -117,11 +117,34 @@ def exact(circuit, x, w, noise, pairs):
     return out.reshape(batch + (out.shape[-1],))
 
 
+#: the most qubits whose exact path fuses the angles' sines into the gates (see _fused);
+#: measured with benchmarks/circuit_import_speed.py
+FUSE_MAX_QUBITS = 2
+
+
 def _fused(circuit, pairs, xf, w):
     """The ideal outputs ``(B, n_out)`` from ``(x (B, n_inputs), w)`` by the amplitude list.
 
-    The sines of a weight's angle are taken once (not per batch element)."""
-    sc = sim._per_op(circuit, iter([sim.half_sincos(r) for r in _angle_rows(circuit, xf, w)]))
+    The sines of a weight's angle are taken once (not per batch element). Beyond
+    :data:`FUSE_MAX_QUBITS` the sines are the carry of a loop of one iteration, so XLA
+    stores them once: fused into the gates' kernels, it would recompute them in each kernel
+    it splits the longer circuit into (4 qubits: 10x slower), and ``optimization_barrier``
+    does not stop that fusion on CPU. The trip count is read from the data (two iterations
+    on a NaN weight, the same values), so the loop is not simplified away. Up to
+    ``FUSE_MAX_QUBITS`` the loop costs more than it saves (1 and 2 qubits: 2x slower)."""
+    if circuit.n_qubits <= FUSE_MAX_QUBITS:
+        sc = sim._per_op(circuit, iter([sim.half_sincos(r)
+                                        for r in _angle_rows(circuit, xf, w)]))
+        return _ideal_outputs(circuit, sc, pairs, xf.shape[0], w.dtype)
+
+    def body(carry):
+        i, _ = carry
+        return i + 1, [sim.half_sincos(r) for r in _angle_rows(circuit, xf, w)]
+
+    trips = 1 + jnp.any(jnp.isnan(w)).astype(jnp.int32)
+    zero = [(jnp.zeros_like(r), jnp.zeros_like(r)) for r in _angle_rows(circuit, xf, w)]
+    _, stored = jax.lax.while_loop(lambda c: c[0] < trips, body, (jnp.int32(0), zero))
+    sc = sim._per_op(circuit, iter(stored))
     return _ideal_outputs(circuit, sc, pairs, xf.shape[0], w.dtype)
 
 
