@@ -57,8 +57,7 @@ def _per_op(circuit, variable):
 
 def _half_sincos(circuit, A):
     """Per op: ``(sin(a/2), cos(a/2))`` (floats for constant angles, ``(B,)`` arrays else),
-    from the angle array ``A (P, B)`` by :func:`~qjax.quantum.circuit.sincos` (the sines
-    are computed, and stored, once)."""
+    from the angle array ``A (P, B)`` by :func:`~qjax.quantum.circuit.sincos`."""
     s_all, c_all = sincos(0.5 * A) if A.shape[0] else (None, None)
     return _per_op(circuit, ((s_all[r], c_all[r]) for r in range(A.shape[0])))
 
@@ -171,9 +170,8 @@ def _apply2(t, op, sc, n, side):
 # order), each a pair (real, imaginary) of ``(B,)`` arrays or Python floats (0.0 where it
 # is zero at trace time, as in the quaternion helpers above). Every gate is then
 # elementwise arithmetic on whole amplitudes, read at the same batch index, so XLA runs
-# the circuit in one fused loop over the batch without recomputing any gate: the state of
-# one batch element stays in registers, and memory is read once (the angles) and written
-# once (the outputs).
+# the circuit as fused loops over the batch without recomputing any gate: the state of one
+# batch element stays in registers instead of one pass over memory per gate.
 
 
 def _cmul(a, b):
