@@ -99,7 +99,11 @@ def outputs(circuit, A, noise, pairs):
     if noise is None:
         return _ideal_outputs(circuit, sim._half_sincos(circuit, A), pairs, A.shape[1],
                               A.dtype).T
-    p = noisy_probs(circuit, A, noise)
+    return _expect(circuit, noisy_probs(circuit, A, noise), pairs)
+
+
+def _expect(circuit, p, pairs):
+    """``<Z_i>`` (and ``<Z_i Z_j>``), ``(n_out, B)``, of probabilities ``(2,) * n + (B,)``."""
     signs = _qubit_signs(circuit.n_qubits, pairs)
     return jnp.tensordot(signs.astype(p.dtype), p, axes=circuit.n_qubits)
 
@@ -132,27 +136,24 @@ def _fused(circuit, pairs, xf, w):
     does not stop that fusion on CPU. The trip count is read from the data (two iterations
     on a NaN weight, the same values), so the loop is not simplified away. Up to
     ``FUSE_MAX_QUBITS`` the loop costs more than it saves (1 and 2 qubits: 2x slower)."""
+    def sines():
+        return [sim.half_sincos(r) for r in _angle_rows(circuit, xf, w)]
+
     if circuit.n_qubits <= FUSE_MAX_QUBITS:
-        sc = sim._per_op(circuit, iter([sim.half_sincos(r)
-                                        for r in _angle_rows(circuit, xf, w)]))
-        return _ideal_outputs(circuit, sc, pairs, xf.shape[0], w.dtype)
-
-    def body(carry):
-        i, _ = carry
-        return i + 1, [sim.half_sincos(r) for r in _angle_rows(circuit, xf, w)]
-
-    trips = 1 + jnp.any(jnp.isnan(w)).astype(jnp.int32)
-    zero = [(jnp.zeros_like(r), jnp.zeros_like(r)) for r in _angle_rows(circuit, xf, w)]
-    _, stored = jax.lax.while_loop(lambda c: c[0] < trips, body, (jnp.int32(0), zero))
+        stored = sines()
+    else:
+        trips = 1 + jnp.any(jnp.isnan(w)).astype(jnp.int32)
+        init = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(sines))
+        _, stored = jax.lax.while_loop(lambda c: c[0] < trips,
+                                       lambda c: (c[0] + 1, sines()), (jnp.int32(0), init))
     sc = sim._per_op(circuit, iter(stored))
     return _ideal_outputs(circuit, sc, pairs, xf.shape[0], w.dtype)
 
 
 def _tensor_outputs(circuit, pairs, xf, w):
     """:func:`_fused`'s outputs by the per-gate statevector tensor (what its VJP runs)."""
-    p = sim.statevector_probs(circuit, _angle_array(circuit, xf, w))
-    signs = _qubit_signs(circuit.n_qubits, pairs)
-    return jnp.tensordot(signs.astype(p.dtype), p, axes=circuit.n_qubits).T
+    return _expect(circuit, sim.statevector_probs(circuit, _angle_array(circuit, xf, w)),
+                   pairs).T
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(0, 1))
