@@ -57,15 +57,98 @@ def check_beta(beta: jax.Array) -> jax.Array:
 
 #: Largest |x| for which the polynomial path's reduction is exact (k * _PI_A, k * _PI_B
 #: exact for |k| < 2**13, so |x| < 2**13 pi ~ 25700; beyond, up to ~1e5, the error stays
-#: below 2e-7, the bound tests/quantum/test_circuit.py checks). Larger |x| use XLA's
-#: sin/cos, whose reduction is exact for every finite float32 (Payne-Hanek).
+#: below 2e-7, the bound tests/quantum/test_circuit.py checks). Larger |x| are reduced
+#: exactly (:func:`sincos`).
 _REDUCE_EXACT_ABOVE = 1e5
+#: Smallest array :func:`sincos` reduces ``|x| > 1e5`` for by :func:`_reduce_huge` (below:
+#: XLA's sin/cos). Measured (benchmarks/circuit_import_speed.py, the trainers' episode):
+#: on batches of 1e4 it makes a from_qiskit circuit 1.2-1.6x faster; in the trainers'
+#: per-agent arrays (under vmap, each value recomputed by several kernels, not vectorised)
+#: it made an episode of hybrid_exact / hybrid_ps 1.4x / 1.7x slower.
+_HUGE_BY_INTEGERS_FROM = 1024
 
 
-def _sincos_poly(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _inv_pi_words(n_words: int = 7) -> tuple[int, ...]:
+    """The binary digits of 1/pi as 32-bit words, 2**0 digit last in word 0: word ``w``
+    holds digits ``2**-(32 w - 31)`` .. ``2**-(32 w)`` (word 0 is zero, 1/pi < 1), from
+    integer arithmetic (Machin's formula with 64 guard bits)."""
+    bits = 32 * n_words + 64
+
+    def arctan_inv(k):  # arctan(1/k) * 2**bits
+        total, term, i, sign = 0, (1 << bits) // k, 1, 1
+        while term:
+            total += sign * (term // i)
+            term //= k * k
+            i, sign = i + 2, -sign
+        return total
+
+    pi = 16 * arctan_inv(5) - 4 * arctan_inv(239)  # pi * 2**bits
+    digits = (1 << (bits + 32 * (n_words - 1))) // pi  # 1/pi * 2**(32 (n_words - 1))
+    return tuple((digits >> (32 * (n_words - 1 - w))) & 0xFFFFFFFF for w in range(n_words))
+
+
+_INV_PI_WORDS = _inv_pi_words()
+assert _INV_PI_WORDS[:3] == (0, 0x517CC1B7, 0x27220A94), _INV_PI_WORDS
+
+
+def _reduce_huge(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(sign, r)`` with ``x = k pi + r`` (``|r| <= pi/2``, ``sign = (-1)**k``) for every
+    finite float32 ``|x| > 1e5``, exactly up to the float32 rounding of ``r``: Payne-Hanek
+    in 32-bit integer arithmetic (multiplies, shifts, selects: XLA vectorises it).
+
+    ``|x| = m 2**e`` (``m`` the 24-bit significand); ``|x|/pi mod 2`` needs only the 64
+    digits of 1/pi from ``2**-e`` down (the higher ones give even integers times ``m``), so it
+    is ``m`` times that 64-bit window, modulo ``2**64``, as two 32-bit words (16-bit limbs
+    for the high half of the product). Other lanes: values of no meaning (selected away);
+    the result's gradient is that of ``r = x - k pi``, 1.
+    """
+    u32 = jnp.uint32
+    bits = jax.lax.bitcast_convert_type(jnp.abs(jax.lax.stop_gradient(x)), u32)
+    m = (bits & u32(0x7FFFFF)) | u32(0x800000)
+    # window start: digit 2**-e of 1/pi, e = exponent - 150, as a bit index into the words
+    start = jnp.clip((bits >> 23).astype(jnp.int32) - 150 + 31, 0,
+                     32 * (len(_INV_PI_WORDS) - 2) - 1)
+    q, sh = start >> 5, (start & 31).astype(u32)
+
+    def word(j):  # _INV_PI_WORDS[q + j] by selects (a gather does not fuse on CPU)
+        out = jnp.full(q.shape, _INV_PI_WORDS[j], u32)
+        for i in range(1, len(_INV_PI_WORDS) - 2):  # q <= len - 3
+            out = jnp.where(q == i, u32(_INV_PI_WORDS[i + j]), out)
+        return out
+
+    w0, w1, w2 = word(0), word(1), word(2)
+    nz = sh != 0  # (a shift by 32 is not defined)
+    hi = (w0 << sh) | jnp.where(nz, w1 >> (u32(32) - sh), u32(0))
+    lo = (w1 << sh) | jnp.where(nz, w2 >> (u32(32) - sh), u32(0))
+    # m (hi 2**32 + lo) mod 2**64: the low word of m hi, plus the full product m lo
+    m0, m1, l0, l1 = m & u32(0xFFFF), m >> 16, lo & u32(0xFFFF), lo >> 16
+    p00, p01, p10, p11 = m0 * l0, m0 * l1, m1 * l0, m1 * l1
+    mid = (p00 >> 16) + (p01 & u32(0xFFFF)) + (p10 & u32(0xFFFF))
+    low = (p00 & u32(0xFFFF)) | (mid << 16)
+    high = m * hi + p11 + (p01 >> 16) + (p10 >> 16) + (mid >> 16)
+    # |x|/pi mod 2 = (high 2**32 + low) 2**-63: the top bit is k's parity before rounding,
+    # the next one rounds k up; the rest, read as a signed fraction, is d = (|x|/pi - k)
+    parity = ((high >> 31) ^ (high >> 30)) & u32(1)
+    g = jax.lax.bitcast_convert_type((high << 1) | (low >> 31), jnp.int32)
+    d_hi = (g & jnp.int32(-65536)).astype(jnp.float32) * 2.0**-32  # 16 digits: exact
+    d_lo = ((g & jnp.int32(0xFFFF)).astype(jnp.float32) * 2.0**-32
+            + (low & u32(0x7FFFFFFF)).astype(jnp.float32) * 2.0**-63)
+    # r = d pi: d_hi * _PI_A is exact (16 + 8 digits), the rest is small
+    r = d_hi * _PI_A + ((d_hi * _PI_B + d_hi * _PI_C) + d_lo * math.pi)
+    r = jnp.where(x < 0, -r, r) + (x - jax.lax.stop_gradient(x))
+    return jnp.where(parity == 1, -1.0, 1.0).astype(x.dtype), r
+
+
+def _reduce(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(sign, r)``: ``x = k pi + r`` by Cody-Waite (``|x| <= 1e5``), ``sign = (-1)**k``."""
     k = jnp.round(x * (1.0 / math.pi))
     r = ((x - k * _PI_A) - k * _PI_B) - k * _PI_C
     sign = 1.0 - 4.0 * (0.5 * k - jnp.floor(0.5 * k))  # (-1)^k (XLA's remainder is slow)
+    return sign, r
+
+
+def _poly(sign: jax.Array, r: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(sign sin r, sign cos r)`` by Horner polynomials in ``r**2`` (``|r| <= pi/2``)."""
     r2 = r * r
     s = _SIN[-1]
     for c in _SIN[-2::-1]:
@@ -76,29 +159,42 @@ def _sincos_poly(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     return sign * (r * s), sign * c_
 
 
+def _sincos_poly(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    return _poly(*_reduce(x))
+
+
 @jax.jit  # one compiled program per shape when called eagerly (inlined under jit)
 def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(sin x, cos x)`` elementwise.
 
-    float32: one reduction ``x = k pi + r`` (``|r| <= pi/2``) and Horner polynomials in
-    ``r`` (multiplies, adds and a floor only): 2-5x faster than XLA's ``sin`` plus ``cos``
-    on CPU from ~1e4 elements (benchmarks/README.md); absolute error <= 2e-7 for
-    ``|x| <= 1e5`` (XLA's: 3e-8; ``tests/quantum/test_circuit.py`` checks it against
-    float64 NumPy). Elements with ``|x| > 1e5`` take XLA's ``sin``/``cos`` instead (exact
-    range reduction for every finite float32), so every finite input gives values in
-    [-1, 1]. Differentiable (autodiff of the selected path). Other dtypes: ``jnp.sin``,
+    float32: a reduction ``x = k pi + r`` (``|r| <= pi/2``) and Horner polynomials in
+    ``r`` (multiplies and adds, which XLA vectorises on CPU where its ``sin``/``cos`` do
+    not: on 1.2e5 elements the polynomial takes 0.2 ms, sincos with its exact large-|x|
+    path 0.6 ms, XLA's sin plus cos 1.9 ms); absolute error <= 2e-7 for
+    every finite input (XLA's: 3e-8; ``tests/quantum/test_circuit.py`` and
+    ``tests/reliability/test_quantum_range.py`` check it against float64 NumPy); inf and
+    NaN give NaN. ``|x| <= 1e5`` reduces by Cody-Waite; larger ``|x|`` exactly, for every
+    finite float32: in arrays of at least :data:`_HUGE_BY_INTEGERS_FROM` elements by
+    :func:`_reduce_huge` (integer Payne-Hanek, vectorised), in smaller ones (the
+    per-agent arrays of a training loop under ``vmap``, where XLA does not vectorise it and
+    recomputes it in every kernel that reads the value) by XLA's ``sin``/``cos``.
+    Differentiable (autodiff of the selected path). Other dtypes: ``jnp.sin``,
     ``jnp.cos``.
     """
     x = jnp.asarray(x)
     if x.dtype != jnp.float32:
         return jnp.sin(x), jnp.cos(x)
-    # selects around the polynomial, not a branch: the polynomial's fused program (and so
-    # every value in the normal range, bit for bit) stays as it is, and XLA's exact sin/cos
-    # fuse into the same kernel (training runs measured no slower). The polynomial sees 0
-    # where |x| is large, so neither its value nor its gradient there is inf or NaN.
+    # selects around the polynomial, not a branch: every value in the normal range is the
+    # Cody-Waite path's, bit for bit; that reduction sees 0 where |x| is large, so neither
+    # its value nor its gradient there is inf or NaN
     big = jnp.abs(x) > _REDUCE_EXACT_ABOVE
-    s, c = _sincos_poly(jnp.where(big, 0.0, x))
-    return jnp.where(big, jnp.sin(x), s), jnp.where(big, jnp.cos(x), c)
+    sign, r = _reduce(jnp.where(big, 0.0, x))
+    if x.size < _HUGE_BY_INTEGERS_FROM:
+        s, c = _poly(sign, r)
+        return jnp.where(big, jnp.sin(x), s), jnp.where(big, jnp.cos(x), c)
+    sign_h, r_h = _reduce_huge(x)
+    r_h = jnp.where(jnp.isinf(x), jnp.nan, r_h)
+    return _poly(jnp.where(big, sign_h, sign), jnp.where(big, r_h, r))
 
 
 def expval(beta: jax.Array, theta: jax.Array) -> jax.Array:

@@ -1,5 +1,6 @@
 """The simulator for every finite input: sincos/expval in [-1, 1] and within float32
-accuracy of float64 NumPy up to |x| = 3e38, unchanged bit for bit in the normal range;
+accuracy of float64 NumPy up to |x| = 3e38 (both exact reductions of large |x|), unchanged
+bit for bit in the normal range;
 the binomial sampler refuses invalid n and p in eager calls."""
 
 from __future__ import annotations
@@ -33,6 +34,44 @@ def test_sincos_matches_float64_numpy_for_every_magnitude(how):
     # float32 rounding of the result (the argument itself is exact: a float32)
     assert np.max(np.abs(s - np.sin(ref))) < 2e-7
     assert np.max(np.abs(c - np.cos(ref))) < 2e-7
+
+
+def _near_multiples_of_pi(n=60_000, seed=5):
+    """float32 values just off k pi 2**j (the hardest cases of the reduction: r is tiny)
+    and spread over every exponent of float32 above 1e5."""
+    rng = np.random.default_rng(seed)
+    k = rng.integers(1, 2**24, n).astype(np.float64)
+    x = (k * np.pi * 2.0 ** rng.integers(0, 103, n) * rng.choice([-1, 1], n)).astype(
+        np.float32)
+    return x[np.abs(x) > 1e5]
+
+
+def test_huge_reduction_by_integers_matches_float64_and_xla():
+    """Arrays of at least _HUGE_BY_INTEGERS_FROM elements reduce |x| > 1e5 by integer
+    Payne-Hanek, smaller ones (here 8 per vmapped call) by XLA's sin/cos: both within
+    float32 rounding of float64 NumPy, near multiples of pi too."""
+    x = np.concatenate([_huge(20_000, seed=6), _near_multiples_of_pi()])
+    x = x[: x.size // 8 * 8]
+    assert x.size >= circuit._HUGE_BY_INTEGERS_FROM
+    ref = x.astype(np.float64)
+    by_integers = [np.asarray(v, np.float64) for v in jax.jit(sincos)(jnp.asarray(x))]
+    by_xla = [np.asarray(v, np.float64).ravel()
+              for v in jax.vmap(sincos)(jnp.asarray(x.reshape(-1, 8)))]
+    for got in (by_integers, by_xla):
+        assert np.max(np.abs(got[0] - np.sin(ref))) < 2e-7
+        assert np.max(np.abs(got[1] - np.cos(ref))) < 2e-7
+    inf_nan = jnp.asarray(np.r_[np.inf, -np.inf, np.nan, x[: circuit._HUGE_BY_INTEGERS_FROM]])
+    for v in sincos(inf_nan):
+        assert np.all(np.isnan(np.asarray(v)[:3]))
+
+
+def test_huge_reduction_by_integers_has_the_cosine_as_gradient():
+    x = np.concatenate([_huge(2000, seed=7), _near_multiples_of_pi(4000, seed=8)])
+    assert x.size >= circuit._HUGE_BY_INTEGERS_FROM
+    g = np.asarray(jax.grad(lambda t: jnp.sum(sincos(t)[0]))(jnp.asarray(x)), np.float64)
+    # the polynomial's derivative at the exactly reduced angle: a few float32 roundings
+    # (in the Cody-Waite range the same derivative reaches 2.5e-7)
+    assert np.max(np.abs(g - np.cos(x.astype(np.float64)))) < 3e-7
 
 
 def test_expval_stays_in_range_and_matches_float64_for_huge_angles():
