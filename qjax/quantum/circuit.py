@@ -15,6 +15,7 @@ on).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -60,12 +61,6 @@ def check_beta(beta: jax.Array) -> jax.Array:
 #: below 2e-7, the bound tests/quantum/test_circuit.py checks). Larger |x| are reduced
 #: exactly (:func:`sincos`).
 _REDUCE_EXACT_ABOVE = 1e5
-#: Smallest array :func:`sincos` reduces ``|x| > 1e5`` for by :func:`_reduce_huge` (below:
-#: XLA's sin/cos). Measured (benchmarks/circuit_import_speed.py, the trainers' episode):
-#: on batches of 1e4 it makes a from_qiskit circuit 1.2-1.6x faster; in the trainers'
-#: per-agent arrays (under vmap, each value recomputed by several kernels, not vectorised)
-#: it made an episode of hybrid_exact / hybrid_ps 1.4x / 1.7x slower.
-_HUGE_BY_INTEGERS_FROM = 1024
 
 
 def _inv_pi_words(n_words: int = 7) -> tuple[int, ...]:
@@ -163,25 +158,35 @@ def _sincos_poly(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     return _poly(*_reduce(x))
 
 
-@jax.jit  # one compiled program per shape when called eagerly (inlined under jit)
-def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+@functools.partial(jax.jit, static_argnames="huge")  # (inlined under jit)
+def sincos(x: jax.Array, huge: str = "xla") -> tuple[jax.Array, jax.Array]:
     """``(sin x, cos x)`` elementwise.
 
     float32: a reduction ``x = k pi + r`` (``|r| <= pi/2``) and Horner polynomials in
     ``r`` (multiplies and adds, which XLA vectorises on CPU where its ``sin``/``cos`` do
-    not: on 1.2e5 elements the polynomial takes 0.2 ms, sincos with its exact large-|x|
-    path 0.6 ms, XLA's sin plus cos 1.9 ms); absolute error <= 2e-7 for
-    every finite input (XLA's: 3e-8; ``tests/quantum/test_circuit.py`` and
-    ``tests/reliability/test_quantum_range.py`` check it against float64 NumPy); inf and
-    NaN give NaN. ``|x| <= 1e5`` reduces by Cody-Waite; larger ``|x|`` exactly, for every
-    finite float32: in arrays of at least :data:`_HUGE_BY_INTEGERS_FROM` elements by
-    :func:`_reduce_huge` (integer Payne-Hanek, vectorised), in smaller ones (the
-    per-agent arrays of a training loop under ``vmap``, where XLA does not vectorise it and
-    recomputes it in every kernel that reads the value) by XLA's ``sin``/``cos``.
-    Differentiable (autodiff of the selected path). Other dtypes: ``jnp.sin``,
-    ``jnp.cos``.
+    not: on 1.2e5 elements the polynomial takes 0.2 ms, XLA's sin plus cos 1.9 ms);
+    absolute error <= 2e-7 for every finite input (XLA's: 3e-8;
+    ``tests/quantum/test_circuit.py`` and ``tests/reliability/test_quantum_range.py`` check
+    it against float64 NumPy); inf and NaN give NaN. ``|x| <= 1e5`` reduces by Cody-Waite,
+    larger ``|x|`` exactly (every finite float32), selected per element, by ``huge``:
+
+    * ``"xla"``: XLA's ``sin``/``cos``. Where XLA does not vectorise the kernel (the closed
+      form's strided reads of ``beta``, the trainers' per-agent arrays under ``vmap``) they
+      cost next to nothing unless some ``|x| > 1e5``: the closed form ``expval`` at batch 1e4
+      0.31 ms, against 1.36 ms with ``"integers"``.
+    * ``"integers"``: :func:`_reduce_huge` (Payne-Hanek in 32-bit integer arithmetic).
+      Where XLA vectorises the kernel, it costs less than XLA's ``sin``/``cos``, which are
+      then computed for every element: the amplitude-list path of a 2-qubit ``from_qiskit``
+      circuit at batch 1e4 0.22 ms, against 0.35 ms with ``"xla"``
+      (:data:`qjax.quantum._simulate.INTEGER_REDUCTION_FROM`).
+
+    The values with ``|x| <= 1e5`` are the same bit for bit either way (fused into a larger
+    kernel, the arithmetic around them may round differently). Differentiable (autodiff of
+    the selected path). Other dtypes: ``jnp.sin``, ``jnp.cos``.
     """
     x = jnp.asarray(x)
+    if huge not in ("xla", "integers"):
+        raise ValueError(f"huge must be 'xla' or 'integers', got {huge!r}")
     if x.dtype != jnp.float32:
         return jnp.sin(x), jnp.cos(x)
     # selects around the polynomial, not a branch: every value in the normal range is the
@@ -189,7 +194,7 @@ def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     # its value nor its gradient there is inf or NaN
     big = jnp.abs(x) > _REDUCE_EXACT_ABOVE
     sign, r = _reduce(jnp.where(big, 0.0, x))
-    if x.size < _HUGE_BY_INTEGERS_FROM:
+    if huge == "xla":
         s, c = _poly(sign, r)
         return jnp.where(big, jnp.sin(x), s), jnp.where(big, jnp.cos(x), c)
     sign_h, r_h = _reduce_huge(x)

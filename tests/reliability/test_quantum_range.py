@@ -46,32 +46,38 @@ def _near_multiples_of_pi(n=60_000, seed=5):
     return x[np.abs(x) > 1e5]
 
 
-def test_huge_reduction_by_integers_matches_float64_and_xla():
-    """Arrays of at least _HUGE_BY_INTEGERS_FROM elements reduce |x| > 1e5 by integer
-    Payne-Hanek, smaller ones (here 8 per vmapped call) by XLA's sin/cos: both within
-    float32 rounding of float64 NumPy, near multiples of pi too."""
+@pytest.mark.parametrize("huge", ["xla", "integers"])
+@pytest.mark.parametrize("how", ["jit", "vmap"])
+def test_huge_reductions_match_float64_near_multiples_of_pi(huge, how):
+    """Both exact reductions of |x| > 1e5 (XLA's sin/cos; integer Payne-Hanek) within
+    float32 rounding of float64 NumPy, near multiples of pi too, batched and under vmap;
+    inf and NaN give NaN."""
     x = np.concatenate([_huge(20_000, seed=6), _near_multiples_of_pi()])
     x = x[: x.size // 8 * 8]
-    assert x.size >= circuit._HUGE_BY_INTEGERS_FROM
+    f = jax.jit(lambda t: sincos(t, huge=huge))
+    if how == "vmap":
+        f = jax.vmap(f)
+    got = [np.asarray(v, np.float64).ravel()
+           for v in f(jnp.asarray(x if how == "jit" else x.reshape(-1, 8)))]
     ref = x.astype(np.float64)
-    by_integers = [np.asarray(v, np.float64) for v in jax.jit(sincos)(jnp.asarray(x))]
-    by_xla = [np.asarray(v, np.float64).ravel()
-              for v in jax.vmap(sincos)(jnp.asarray(x.reshape(-1, 8)))]
-    for got in (by_integers, by_xla):
-        assert np.max(np.abs(got[0] - np.sin(ref))) < 2e-7
-        assert np.max(np.abs(got[1] - np.cos(ref))) < 2e-7
-    inf_nan = jnp.asarray(np.r_[np.inf, -np.inf, np.nan, x[: circuit._HUGE_BY_INTEGERS_FROM]])
-    for v in sincos(inf_nan):
+    assert np.max(np.abs(got[0] - np.sin(ref))) < 2e-7
+    assert np.max(np.abs(got[1] - np.cos(ref))) < 2e-7
+    for v in sincos(jnp.asarray([np.inf, -np.inf, np.nan, 1e30], jnp.float32), huge=huge):
         assert np.all(np.isnan(np.asarray(v)[:3]))
 
 
 def test_huge_reduction_by_integers_has_the_cosine_as_gradient():
     x = np.concatenate([_huge(2000, seed=7), _near_multiples_of_pi(4000, seed=8)])
-    assert x.size >= circuit._HUGE_BY_INTEGERS_FROM
-    g = np.asarray(jax.grad(lambda t: jnp.sum(sincos(t)[0]))(jnp.asarray(x)), np.float64)
+    g = np.asarray(jax.grad(lambda t: jnp.sum(sincos(t, huge="integers")[0]))(
+        jnp.asarray(x)), np.float64)
     # the polynomial's derivative at the exactly reduced angle: a few float32 roundings
     # (in the Cody-Waite range the same derivative reaches 2.5e-7)
     assert np.max(np.abs(g - np.cos(x.astype(np.float64)))) < 3e-7
+
+
+def test_sincos_refuses_an_unknown_reduction():
+    with pytest.raises(ValueError, match="huge must be"):
+        sincos(jnp.zeros(3), huge="fast")
 
 
 def test_expval_stays_in_range_and_matches_float64_for_huge_angles():
@@ -97,15 +103,16 @@ def test_gradient_for_huge_angles_is_the_cosine():
     assert np.max(np.abs(g - np.cos(x.astype(np.float64)))) < 2e-7
 
 
-def test_normal_range_is_bit_identical_to_the_polynomial():
+@pytest.mark.parametrize("huge", ["xla", "integers"])
+def test_normal_range_is_bit_identical_to_the_polynomial(huge):
     """Values for |x| <= 1e5 are the polynomial path's, bit for bit (training unchanged)."""
     rng = np.random.default_rng(4)
     x = jnp.asarray(np.concatenate([rng.uniform(-3.5, 3.5, 50_000),
                                     rng.uniform(-1e5, 1e5, 50_000)]).astype(np.float32))
     poly = jax.jit(circuit._sincos_poly)(x)
-    for got, want in zip(sincos(x), poly):
+    for got, want in zip(sincos(x, huge=huge), poly):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
-    for got, want in zip(jax.vmap(sincos)(x.reshape(100, -1)), poly):
+    for got, want in zip(jax.vmap(lambda t: sincos(t, huge=huge))(x.reshape(100, -1)), poly):
         np.testing.assert_array_equal(np.asarray(got).ravel(), np.asarray(want))
 
 
