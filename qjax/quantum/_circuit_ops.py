@@ -17,6 +17,7 @@ import numpy as np
 
 from qjax import validate
 from qjax.quantum import _simulate as sim
+from qjax.quantum._stored import stored
 from qjax.quantum.circuits import Angle, Op
 from qjax.quantum.device_noise import noisy_probs
 from qjax.quantum.sampling import binomial
@@ -130,23 +131,19 @@ def _fused(circuit, pairs, xf, w):
     """The ideal outputs ``(B, n_out)`` from ``(x (B, n_inputs), w)`` by the amplitude list.
 
     The sines of a weight's angle are taken once (not per batch element). Beyond
-    :data:`FUSE_MAX_QUBITS` the sines are the carry of a loop of one iteration, so XLA
-    stores them once: fused into the gates' kernels, it would recompute them in each kernel
-    it splits the longer circuit into (4 qubits: 10x slower), and ``optimization_barrier``
-    does not stop that fusion on CPU. The trip count is read from the data (two iterations
-    on a NaN weight, the same values), so the loop is not simplified away. Up to
-    ``FUSE_MAX_QUBITS`` the loop costs more than it saves (1 and 2 qubits: 2x slower)."""
+    :data:`FUSE_MAX_QUBITS` they are stored once (:func:`~qjax.quantum._stored.stored`, a
+    loop that runs twice only on a NaN weight): fused into the gates' kernels, XLA would
+    recompute them in each kernel it splits the longer circuit into (4 qubits: 10x
+    slower). Up to ``FUSE_MAX_QUBITS`` the loop costs more than it saves (1 and 2 qubits:
+    2x slower)."""
     def sines():
         return [sim.half_sincos(r) for r in _angle_rows(circuit, xf, w)]
 
     if circuit.n_qubits <= FUSE_MAX_QUBITS:
-        stored = sines()
+        sc = sines()
     else:
-        trips = 1 + jnp.any(jnp.isnan(w)).astype(jnp.int32)
-        init = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(sines))
-        _, stored = jax.lax.while_loop(lambda c: c[0] < trips,
-                                       lambda c: (c[0] + 1, sines()), (jnp.int32(0), init))
-    sc = sim._per_op(circuit, iter(stored))
+        sc = stored(sines, jnp.any(jnp.isnan(w)))
+    sc = sim._per_op(circuit, iter(sc))
     return _ideal_outputs(circuit, sc, pairs, xf.shape[0], w.dtype)
 
 

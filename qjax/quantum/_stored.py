@@ -1,0 +1,23 @@
+"""Values XLA computes once: the outputs of a loop it cannot remove."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+
+def stored(fn, again):
+    """``fn()`` (a pytree of arrays), computed as the body of a loop of ``1 + again``
+    iterations, so that XLA stores its values once.
+
+    On CPU XLA fuses an elementwise producer into every kernel that reads it and recomputes
+    it there (``lax.optimization_barrier`` does not stop that fusion); a loop's outputs are
+    stored. ``again``: a traced bool read from the data, so that XLA cannot count the trips
+    and drop the loop; it should be false in practice (a second iteration computes the same
+    values again).
+    """
+    init = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(fn))
+    trips = 1 + jnp.asarray(again).astype(jnp.int32)
+    return lax.while_loop(lambda c: c[0] < trips, lambda c: (c[0] + 1, fn()),
+                          (jnp.zeros((), jnp.int32), init))[1]
