@@ -243,7 +243,8 @@ def _binomial(key, n, p, rounds, uniforms):
     # the lanes stored once: fused, every kernel of the sampler below would recompute p
     # (the circuit) from its inputs (the paper circuit's trainer episode: 22 % faster, the
     # same counts bit for bit). Uniforms are never negative: the loop runs once.
-    n, q, flip, invalid = stored(lambda: (n, q, flip, invalid), u.ravel()[0] < 0)
+    n, q, flip, invalid = stored(lambda: (n, q, flip, invalid),
+                                 u.ravel()[0] < 0 if u.size else False)
     use_inv = n * q < 10.0
     # BTRS lanes see (n, q) = (1e4, 0.5) where inversion is used, so the constants are finite
     k_b = _btrs(key, u, rounds, jnp.where(use_inv, 1e4, n), jnp.where(use_inv, 0.5, q),

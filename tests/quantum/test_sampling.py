@@ -81,6 +81,12 @@ def test_array_n_and_edges():
         assert abs(chi_square_z(k[i * m:(i + 1) * m], int(nn), 0.42)) < 5
 
 
+def test_empty_arrays_give_empty_counts():
+    for shape in [(0,), (2, 0, 3)]:
+        k = binomial(jax.random.key(5), 10, jnp.zeros(shape))
+        assert k.shape == shape
+
+
 def test_uniforms_drawn_ahead_give_the_same_counts():
     """``binomial_uniforms`` + ``uniforms=`` (how the trainer's rollout draws a block of
     steps at once) is ``binomial(key, ...)`` bit for bit, on both branches and the flip."""
