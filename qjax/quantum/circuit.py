@@ -89,7 +89,7 @@ assert _INV_PI_WORDS[:3] == (0, 0x517CC1B7, 0x27220A94), _INV_PI_WORDS
 def _reduce_huge(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(sign, r)`` with ``x = k pi + r`` (``|r| <= pi/2``, ``sign = (-1)**k``) for every
     finite float32 ``|x| > 1e5``, exactly up to the float32 rounding of ``r``: Payne-Hanek
-    in 32-bit integer arithmetic (multiplies, shifts, selects: XLA vectorises it).
+    in 32-bit integer arithmetic (multiplies, shifts and selects, which XLA can vectorise).
 
     ``|x| = m 2**e`` (``m`` the 24-bit significand); ``|x|/pi mod 2`` needs only the 64
     digits of 1/pi from ``2**-e`` down (the higher ones give even integers times ``m``), so it
