@@ -18,6 +18,7 @@ import numpy as np
 from qjax import validate
 from qjax.quantum import _simulate as sim
 from qjax.quantum._stored import stored
+from qjax.quantum.circuit import sincos
 from qjax.quantum.circuits import Angle, Op
 from qjax.quantum.device_noise import noisy_probs
 from qjax.quantum.sampling import binomial
@@ -125,19 +126,28 @@ def exact(circuit, x, w, noise, pairs):
 #: the most qubits whose exact path fuses the angles' sines into the gates (see _fused);
 #: measured with benchmarks/circuit_import_speed.py
 FUSE_MAX_QUBITS = 2
+#: Smallest angle row whose large angles :func:`_fused` reduces in integers
+#: (``sincos(huge="integers")``; below: XLA's sin/cos). A batch evaluated at once is one
+#: vectorised kernel, where the integer reduction costs less (2-qubit random circuit at
+#: batch 1e4: 0.22 ms against 0.35 ms, benchmarks/circuit_import_speed.py); the trainers'
+#: per-agent arrays under vmap (1 to 50 angles) are not, and there it made a skolik:2
+#: hybrid_exact episode 5x slower.
+INTEGER_REDUCTION_FROM = 1024
 
 
 def _fused(circuit, pairs, xf, w):
     """The ideal outputs ``(B, n_out)`` from ``(x (B, n_inputs), w)`` by the amplitude list.
 
-    The sines of a weight's angle are taken once (not per batch element). Beyond
-    :data:`FUSE_MAX_QUBITS` they are stored once (:func:`~qjax.quantum._stored.stored`, a
+    The sines of a weight's angle are taken once (not per batch element); the large
+    angles of a row of :data:`INTEGER_REDUCTION_FROM` or more reduce in integers. Beyond
+    :data:`FUSE_MAX_QUBITS` the sines are stored once (:func:`~qjax.quantum._stored.stored`, a
     loop that runs twice only on a NaN weight): fused into the gates' kernels, XLA would
     recompute them in each kernel it splits the longer circuit into (4 qubits: 10x
     slower). Up to ``FUSE_MAX_QUBITS`` the loop costs more than it saves (1 and 2 qubits:
     2x slower)."""
     def sines():
-        return [sim.half_sincos(r) for r in _angle_rows(circuit, xf, w)]
+        return [sincos(0.5 * r, huge="integers" if r.size >= INTEGER_REDUCTION_FROM else "xla")
+                for r in _angle_rows(circuit, xf, w)]
 
     if circuit.n_qubits <= FUSE_MAX_QUBITS:
         sc = sines()

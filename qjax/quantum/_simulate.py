@@ -62,23 +62,6 @@ def _half_sincos(circuit, A):
     return _per_op(circuit, ((s_all[r], c_all[r]) for r in range(A.shape[0])))
 
 
-#: Smallest angle array whose large angles :func:`half_sincos` reduces in integers
-#: (``sincos(huge="integers")``; below: XLA's sin/cos). A batch evaluated at once is one
-#: vectorised kernel, where the integer reduction costs less (2-qubit random circuit at
-#: batch 1e4: 0.22 ms against 0.35 ms, benchmarks/circuit_import_speed.py); the trainers'
-#: per-agent arrays under vmap (1 to 50 angles) are not, and there it made a skolik:2
-#: hybrid_exact episode 5x slower.
-INTEGER_REDUCTION_FROM = 1024
-
-
-def half_sincos(angle):
-    """``(sin(a/2), cos(a/2))`` of an angle array, by :func:`~qjax.quantum.circuit.sincos`,
-    its large angles reduced in integers from :data:`INTEGER_REDUCTION_FROM` elements."""
-    angle = jnp.asarray(angle)
-    huge = "integers" if angle.size >= INTEGER_REDUCTION_FROM else "xla"
-    return sincos(0.5 * angle, huge=huge)
-
-
 # ---------------------------------------------------------------- single qubit (quaternions)
 def _m(a, b):
     if isinstance(a, float) and a == 0.0 or isinstance(b, float) and b == 0.0:

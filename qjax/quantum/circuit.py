@@ -178,7 +178,7 @@ def sincos(x: jax.Array, huge: str = "xla") -> tuple[jax.Array, jax.Array]:
       Where XLA vectorises the kernel, it costs less than XLA's ``sin``/``cos``, which are
       then computed for every element: the amplitude-list path of a 2-qubit ``from_qiskit``
       circuit at batch 1e4 0.22 ms, against 0.35 ms with ``"xla"``
-      (:data:`qjax.quantum._simulate.INTEGER_REDUCTION_FROM`).
+      (:data:`qjax.quantum._circuit_ops.INTEGER_REDUCTION_FROM`).
 
     The values with ``|x| <= 1e5`` are the same bit for bit either way (fused into a larger
     kernel, the arithmetic around them may round differently). Differentiable (autodiff of
