@@ -582,12 +582,30 @@ def _run_chunk(chunk, state, members: np.ndarray, size: int, n: int):
     if size == n:
         state, metrics = chunk(state)
         return state, metrics, np.arange(n)
-    k = len(members)
-    idx = np.concatenate([members, np.repeat(members[:1], size - k)])
-    sub = jax.tree.map(lambda x: x[idx], state)
-    sub, metrics = chunk(sub)
-    state = jax.tree.map(lambda f, s_: f.at[members].set(s_[:k]), state, sub)
-    return state, metrics, members
+    idx = np.concatenate([members, np.repeat(members[:1], size - len(members))])
+    sub, metrics = chunk(_take(state, idx))
+    pos = np.zeros(n, np.int32)
+    pos[members] = np.arange(len(members))
+    mask = np.zeros(n, bool)
+    mask[members] = True
+    return _put(state, sub, pos, mask), metrics, members
+
+
+@jax.jit
+def _take(state, idx):
+    """The rows ``idx`` of every leaf: one program per batch size (applied leaf by leaf,
+    each leaf shape would compile its own)."""
+    return jax.tree.map(lambda x: x[idx], state)
+
+
+@jax.jit
+def _put(state, sub, pos, mask):
+    """``state`` with each row ``r`` where ``mask[r]`` replaced by row ``pos[r]`` of ``sub``
+    (a gather and a select: compiles faster than a scatter)."""
+    def put(f, s):
+        m = mask.reshape(mask.shape + (1,) * (f.ndim - 1))
+        return jnp.where(m, s[pos], f)
+    return jax.tree.map(put, state, sub)
 
 
 def _save(out_dir, state, record: _Record, saved, configs, seeds, final: bool):
