@@ -26,6 +26,11 @@ the batched circuit rate measured here, plus the head FLOP at the matmul rate, p
 sequential control steps (each a loop iteration the batch cannot skip: the longest episode
 of each episode's batch) at the measured cost of one ``lax.while_loop`` iteration.
 
+With ``--grid``, a learning-rate grid (:data:`GRID_LR`, ``--grid-model``, default
+``hybrid_exact``) times the seeds as one batch against the study's config on the seeds
+alone, the grid's points one after another, and the grid's batch size at the study's
+config (:func:`grid_study`).
+
 With ``--transfer``, the same rows for the transfer study's training (``python -m
 experiments.transfer_matrix``'s paper recipe: ``hybrid_ps`` at 4096 shots, 10 seeds per
 f_train, 500 episodes), one f_train after another; then the CLI's way from scratch (the
@@ -290,6 +295,50 @@ def transfer_study(args, rates: dict, clock: _CompileClock, repeats: int) -> dic
             "train_s": t1 - t0, "inference_s": t2 - t1, "total_s": t2 - t0}
 
 
+#: The learning rates of ``--grid`` (both networks), the hybrid models' tuned 0.05 among them.
+GRID_LR = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
+
+
+def _grid_run(run, clock: _CompileClock) -> dict:
+    """Wall time, compile time, useful agent-steps and episodes of one training call."""
+    c0 = clock.total
+    r = run()
+    compile_s = clock.total - c0
+    steps = float(np.nansum(r.returns))
+    run_s = max(r.wall_time_s - compile_s, 0.0)
+    return {"agents": int(r.seeds.size), "wall_s": r.wall_time_s, "compile_s": compile_s,
+            "run_s": run_s, "episodes_run": r.episodes_run, "useful_agent_steps": steps,
+            "us_per_agent_step": run_s / steps * 1e6,
+            "ms_per_batch_episode": run_s / r.episodes_run * 1e3}
+
+
+def grid_study(args, seeds: list[int], clock: _CompileClock) -> dict:
+    """``--grid``: a hyperparameter grid as one batch. :data:`GRID_LR` x the seeds in one
+    :func:`qjax.agents.train_batch` call, against the study's config on the seeds alone
+    (the 50-agent run), against the grid's points trained one after another (what the one
+    batch replaces), and the grid's batch size at the study's config alone (its seeds
+    ``0 .. len(GRID_LR) x seeds - 1``: the batch's own cost with the workload of the
+    50-agent run per agent). Walls, compile times, useful agent-steps, episodes and the
+    time per agent-step and per batch episode without compilation."""
+    from qjax.agents import train_batch
+
+    base = study_config(args.grid_model, args.episodes)
+    kw = {"progress": False, "chunk_episodes": args.chunk}
+    points = [base.replace(actor_lr=lr, critic_lr=lr) for lr in GRID_LR]
+    alone = _grid_run(lambda: train(base, seeds, **kw), clock)
+    grid = _grid_run(lambda: train_batch([c for c in points for _ in seeds],
+                                         seeds * len(points), **kw), clock)
+    wide = _grid_run(lambda: train(base, list(range(len(points) * len(seeds))), **kw), clock)
+    separate = [_grid_run(lambda c=c: train(c, seeds, **kw), clock) for c in points]
+    return {"model": args.grid_model, "lr": list(GRID_LR), "seeds": len(seeds),
+            "alone": alone, "grid": grid, "same_config": wide, "separate": separate,
+            "separate_wall_s": sum(r["wall_s"] for r in separate),
+            "grid_over_alone": grid["wall_s"] / alone["wall_s"],
+            "grid_over_alone_run": grid["run_s"] / alone["run_s"],
+            "steps_ratio": grid["useful_agent_steps"] / alone["useful_agent_steps"],
+            "same_config_over_alone": wide["wall_s"] / alone["wall_s"]}
+
+
 def study_config(model: str, episodes: int) -> TrainConfig:
     from experiments.ensemble import TUNED, TUNED_FOR
 
@@ -310,6 +359,9 @@ def main(argv=None) -> dict:
                         "compare its results' distribution with the one-batch run's")
     p.add_argument("--transfer", action="store_true",
                    help="also time the transfer study (python -m experiments.transfer_matrix)")
+    p.add_argument("--grid", action="store_true",
+                   help="also time a learning-rate grid x the seeds as one batch")
+    p.add_argument("--grid-model", default="hybrid_exact", choices=MODEL_NAMES)
     p.add_argument("--table", type=Path, default=None,
                    help="print the README table of a floor.json written earlier, and stop")
     args = p.parse_args(argv)
@@ -385,6 +437,19 @@ def main(argv=None) -> dict:
                   f"{r['host_s']:.1f}; floor {r['floor_s']:.2f} s", flush=True)
         print(f"[floor] transfer study the CLI's way: training {t['train_s']:.1f} s, "
               f"inference {t['inference_s']:.1f} s, total {t['total_s']:.1f} s", flush=True)
+    if args.grid:
+        payload["grid"] = g = grid_study(args, seeds, clock)
+        for name in ("alone", "grid", "same_config"):
+            r = g[name]
+            print(f"[floor] grid pass, {name}: {r['agents']} agents, wall {r['wall_s']:.1f} s "
+                  f"(compile {r['compile_s']:.1f}), {r['useful_agent_steps']:.3g} agent-steps "
+                  f"in {r['episodes_run']} episodes: {r['us_per_agent_step']:.2f} us per "
+                  f"agent-step, {r['ms_per_batch_episode']:.1f} ms per batch episode",
+                  flush=True)
+        print(f"[floor] grid / alone {g['grid_over_alone']:.2f}x wall "
+              f"({g['grid_over_alone_run']:.2f}x without compilation) for "
+              f"{g['steps_ratio']:.2f}x the agent-steps; the grid's points one after another "
+              f"{g['separate_wall_s']:.1f} s", flush=True)
     write_json(args.out, payload)
     print(markdown_table(payload))
     return payload
@@ -441,6 +506,25 @@ def markdown_table(payload: dict) -> str:
                 f"mat-vec {rates.get('matvec_gflops', float('nan')):.1f} GFLOP/s, exact circuits "
                 f"{rates['circuits_per_s']:.3g}/s, loop iteration "
                 f"{rates['loop_iteration_s'] * 1e6:.2f} us.")
+    if "grid" in payload:
+        g = payload["grid"]
+        rows.append(f"\nA learning-rate grid as one batch (`--grid`; {g['model']}, lr "
+                    f"{', '.join(f'{x:g}' for x in g['lr'])} x {g['seeds']} seeds): "
+                    f"**{g['grid_over_alone']:.2f}x** the wall time of the {g['seeds']}-agent "
+                    f"run ({g['grid_over_alone_run']:.2f}x without compilation; that run's "
+                    "programs were compiled by the pass above) for "
+                    f"{g['steps_ratio']:.2f}x its agent-steps; the grid's points one "
+                    f"after another: {g['separate_wall_s']:.0f} s.\n\n"
+                    "| run | agents | wall s | compile s | agent-steps | episodes | us per "
+                    "agent-step | ms per batch episode |\n"
+                    "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+        names = {"alone": "the study's config", "grid": "the grid, one batch",
+                 "same_config": "the study's config, the grid's batch size"}
+        for key, label in names.items():
+            r = g[key]
+            rows.append(f"| {label} | {r['agents']} | {r['wall_s']:.1f} | {r['compile_s']:.1f} "
+                        f"| {r['useful_agent_steps']:.3g} | {r['episodes_run']} "
+                        f"| {r['us_per_agent_step']:.2f} | {r['ms_per_batch_episode']:.1f} |")
     if "transfer" in payload:
         t = payload["transfer"]
         rows.append(f"\nThe transfer study's training (`--transfer`; paper recipe, hybrid_ps, "

@@ -136,7 +136,7 @@ def test_floor_quick(tmp_path):
 
     out = tmp_path / "floor.json"
     doc = floor.main(["--quick", "--models", "classical", "hybrid_exact", "--split", "2",
-                      "--transfer", "--out", str(out)])
+                      "--transfer", "--grid", "--out", str(out)])
     _load(out)
     t = doc["transfer"]  # --quick: the two highest f_train, 2 seeds each
     assert list(t["rows"]) == ["50 Hz", "100 Hz"] and t["seeds"] == 2
@@ -153,6 +153,12 @@ def test_floor_quick(tmp_path):
     if "threads" in doc:  # the classical episode loop on threads: the same results
         assert doc["threads"]["identical"] is True
         assert "its agent groups shared out" in floor.markdown_table(doc)
+    g = doc["grid"]  # every learning rate x the 2 seeds in one batch, and each alone
+    assert g["grid"]["agents"] == len(floor.GRID_LR) * 2 == g["same_config"]["agents"]
+    assert g["alone"]["agents"] == 2 and len(g["separate"]) == len(floor.GRID_LR)
+    assert g["steps_ratio"] == pytest.approx(g["grid"]["useful_agent_steps"]
+                                             / g["alone"]["useful_agent_steps"])
+    assert "A learning-rate grid as one batch" in floor.markdown_table(doc)
     assert set(doc["split"]["models"]) == {"classical", "hybrid_exact"}
     assert "concurrent batches of its seeds" in floor.markdown_table(doc)
     row = doc["models"]["classical"]
