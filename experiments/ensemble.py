@@ -6,7 +6,11 @@
 
 Each model's seeds train as one vmapped, jitted batch (:func:`qjax.agents.train`), the
 models at once on ``--jobs`` threads (default: the CPU cores; the results do not depend on
-it, :func:`qjax.parallel.train_concurrently`). Writes
+it, :func:`qjax.parallel.train_concurrently`). ``--split N`` trains each model as N batches
+of consecutive seeds instead, every part at once (:func:`qjax.parallel.split_jobs`): faster
+on several cores, and each seed's result then depends on the seeds that share its batch
+(the same distribution over seeds, not the same numbers; checkpoints in
+``<model>/part_<k>/``). Writes
 into ``--out`` (default ``runs/ensemble``): ``results.json`` (configs, per-seed returns and
 solve episodes, summary, the paper's numbers, the tuning record), ``returns_<model>.csv``,
 ``solve_episodes.csv``, ``summary.md`` / ``summary.csv`` (mean ± std episodes-to-solve and
@@ -257,6 +261,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--jobs", type=_cli.positive_int("--jobs"), default=None,
                    help="models trained at once, each on its own thread (default: the CPU "
                         "cores; results are the same for any value)")
+    p.add_argument("--split", type=_cli.positive_int("--split"), default=1, metavar="N",
+                   help="train each model as N batches of consecutive seeds, all at once on "
+                        "--jobs threads (faster on several cores; each seed's result then "
+                        "depends on its batch: the same distribution, not the same numbers; "
+                        "default 1, one batch per model)")
     p.add_argument("--ansatz", type=_cli.ansatz, default="paper",
                    help="circuit of the hybrid models: paper (default), "
                         f"{', '.join(ANSATZ_NAMES[1:])}, or NAME:N for N qubits "
@@ -273,6 +282,9 @@ def parse_args(argv=None) -> argparse.Namespace:
             p.error(f"--tune runs the fixed tuning procedure (seeds {TUNING_SEEDS[0]}-"
                     f"{TUNING_SEEDS[-1]}, {TUNING_EPISODES} episodes, classical and "
                     f"hybrid_exact): it does not take {', '.join(given)}")
+    if args.split > 1 and (args.shard is not None or args.coordinator):
+        p.error("--split trains the parts on threads of one process: it does not combine "
+                "with sharding or a multi-process run")
     if args.resume and args.overwrite:
         p.error("--resume continues the run in --out and --overwrite discards it: give one")
     for k, v in RUN_DEFAULTS.items():
@@ -499,6 +511,23 @@ def prepare_run_dir(d: Path, config: TrainConfig, seeds, *, resume: bool,
                           "discard it")
 
 
+def run_dirs(d: Path, seeds, split: int) -> list[tuple[Path, list[int]]]:
+    """The run directories of one model and their seeds: ``d`` itself, or with ``split``
+    parts ``d/part_<k>`` (:func:`qjax.parallel.split_jobs`). A directory holding the other
+    layout is refused: a split run resumes only split the same way."""
+    parts = [(j.get("out_dir", d), j["seeds"])
+             for j in parallel.split_jobs(None, seeds, parts=split,
+                                          **({"out_dir": d} if split > 1 else {}))]
+    if split == 1:
+        if (d / "part_0").exists():
+            raise CheckpointError(f"{d} holds a run split into parts (part_0, ...): rerun "
+                                  "with the --split it was trained with")
+        return [(d, list(seeds))]
+    if run_status(d) is not None:
+        raise CheckpointError(f"{d} holds a run trained as one batch: rerun without --split")
+    return parts
+
+
 def _one_line_warning(message, category, filename, lineno, file=None, line=None):
     print(f"warning: {message}", file=sys.stderr, flush=True)
 
@@ -523,8 +552,8 @@ def main(argv=None) -> int:
                      if mesh is not None else args.seeds)
         for m, c in configs.items():
             if jax.process_count() == 1:
-                prepare_run_dir(args.out / m, c, dir_seeds, resume=args.resume,
-                                overwrite=args.overwrite)
+                for d, seeds in run_dirs(args.out / m, dir_seeds, args.split):
+                    prepare_run_dir(d, c, seeds, resume=args.resume, overwrite=args.overwrite)
     except (ValueError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -568,10 +597,20 @@ def _train_models(configs: dict, args: argparse.Namespace, mesh) -> tuple[dict, 
     results, wall = {}, {}
     if mesh is None and jax.process_count() == 1:
         order = sorted(configs, key=lambda m: LONGEST_FIRST.index(m))
-        jobs = [dict(config=configs[m], seeds=args.seeds, out_dir=args.out / m, desc=m, **kw)
-                for m in order]
-        for m, r in zip(order, parallel.train_concurrently(jobs, workers=args.jobs)):
-            results[m], wall[m] = r, r.wall_time_s
+        if args.split == 1:
+            jobs = [dict(config=configs[m], seeds=args.seeds, out_dir=args.out / m, desc=m,
+                         **kw) for m in order]
+            for m, r in zip(order, parallel.train_concurrently(jobs, workers=args.jobs)):
+                results[m], wall[m] = r, r.wall_time_s
+        else:  # every model's parts at once, the longest model's first
+            jobs = {m: parallel.split_jobs(configs[m], args.seeds, parts=args.split,
+                                           out_dir=args.out / m, desc=m, **kw) for m in order}
+            done = iter(parallel.train_concurrently([j for m in order for j in jobs[m]],
+                                                    workers=args.jobs))
+            for m in order:
+                parts = [next(done) for _ in jobs[m]]
+                wall[m] = max(r.wall_time_s for r in parts)
+                results[m] = parallel.join_parts(parts, wall_time_s=wall[m])
     else:
         for m, c in configs.items():
             t0 = time.perf_counter()

@@ -51,6 +51,7 @@ __all__ = [
     "default_workers",
     "gather",
     "initialize_distributed",
+    "join_parts",
     "pad_batch",
     "pad_seeds",
     "padded_length",
@@ -59,6 +60,7 @@ __all__ = [
     "seed_sharding",
     "shard_batch",
     "sharded_vmap",
+    "split_jobs",
     "train_concurrently",
     "train_distributed",
     "train_sharded",
@@ -416,19 +418,32 @@ def train_split(config, seeds: Sequence[int], *, parts: int, workers: int | None
         ``qjax.agents.EnsembleResult`` for exactly ``seeds`` (``state`` None,
         ``episodes_run`` the longest part's, ``wall_time_s`` the whole call's).
     """
+    t0 = time.perf_counter()
+    results = train_concurrently(split_jobs(config, seeds, parts=parts, out_dir=out_dir,
+                                            **train_kwargs), workers=workers)
+    return join_parts(results, wall_time_s=time.perf_counter() - t0)
+
+
+def split_jobs(config, seeds: Sequence[int], *, parts: int, out_dir=None,
+               **train_kwargs) -> list[dict]:
+    """The :func:`train_concurrently` jobs of :func:`train_split`: ``parts`` batches of
+    consecutive seeds (``np.array_split``), part ``k`` in ``out_dir/part_<k>``."""
     from pathlib import Path
 
     from qjax.agents import validate_seeds
-    from qjax.agents.train import CollapseDiagnostics
 
     seeds = validate_seeds(seeds)
     parts = validate.integer(parts, "parts", lo=1, hi=len(seeds))
     blocks = [list(b) for b in np.array_split(np.asarray(seeds), parts)]
-    jobs = [dict(train_kwargs, config=config, seeds=[int(s) for s in b],
+    return [dict(train_kwargs, config=config, seeds=[int(s) for s in b],
                  **({"out_dir": Path(out_dir) / f"part_{k}"} if out_dir is not None else {}))
             for k, b in enumerate(blocks)]
-    t0 = time.perf_counter()
-    results = train_concurrently(jobs, workers=workers)
+
+
+def join_parts(results: Sequence, *, wall_time_s: float):
+    """One ``EnsembleResult`` of the parts of a split run, in part order (``state`` None,
+    ``episodes_run`` the longest part's)."""
+    from qjax.agents.train import CollapseDiagnostics
 
     def cat(*xs):
         return np.concatenate([np.asarray(x) for x in xs])
@@ -441,7 +456,7 @@ def train_split(config, seeds: Sequence[int], *, parts: int, workers: int | None
         actor_params=jax.tree.map(cat, *(r.actor_params for r in results)),
         critic_params=jax.tree.map(cat, *(r.critic_params for r in results)),
         episodes_run=max(r.episodes_run for r in results),
-        wall_time_s=time.perf_counter() - t0, state=None,
+        wall_time_s=wall_time_s, state=None,
         diagnostics=(CollapseDiagnostics(*(cat(*f) for f in zip(*diags)))
                      if all(d is not None for d in diags) else None),
         chunk_time_s=max(r.chunk_time_s for r in results))

@@ -113,3 +113,37 @@ def test_shard_flag_runs_the_sharded_path_with_the_same_results(tiny_out, tmp_pa
                                  str(jax.device_count() + 1)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "JAX sees only" in err[0], err
+
+
+def test_split_trains_each_part_as_its_own_batch(tiny_out, tmp_path, capsys):
+    """``--split 2`` on 2 seeds: each seed is a batch of its own, its returns those of
+    ``train`` on that seed alone (not necessarily the 2-seed batch's); the parts' checkpoint
+    directories are the run, resumed only split the same way."""
+    import numpy as np
+
+    from qjax.agents import train
+
+    out = tmp_path / "split"
+    args = TINY + ["--models", "hybrid_exact", "--out", str(out), "--split", "2"]
+    assert ensemble.main(args) == 0
+    res = json.loads((out / "results.json").read_text())["models"]["hybrid_exact"]
+    cfg = ensemble.make_config("hybrid_exact", ensemble.parse_args(TINY))
+    for seed in (0, 1):
+        alone = train(cfg, [seed], progress=False, chunk_episodes=2)
+        assert np.array_equal(np.array(res["returns"][seed], float), alone.returns[0],
+                              equal_nan=True)
+        assert (out / "hybrid_exact" / f"part_{seed}" / "run.json").exists()
+    assert ensemble.main(args + ["--resume"]) == 0
+    again = json.loads((out / "results.json").read_text())["models"]["hybrid_exact"]
+    assert (again["returns"], again["solved_episode"]) == (res["returns"],
+                                                           res["solved_episode"])
+    capsys.readouterr()
+    assert ensemble.main(TINY + ["--models", "hybrid_exact", "--out", str(out),
+                                 "--resume"]) == 2
+    assert "split into parts" in capsys.readouterr().err
+    assert ensemble.main(args[:-1] + ["3"]) == 2  # more parts than seeds
+    assert "parts" in capsys.readouterr().err
+    assert ensemble.main(TINY + ["--out", str(tiny_out), "--resume", "--split", "2"]) == 2
+    assert "one batch" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        ensemble.parse_args(TINY + ["--split", "2", "--shard"])
