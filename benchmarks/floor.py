@@ -118,6 +118,17 @@ class _CompileClock:
             self.backend += duration
 
 
+def fresh_programs() -> None:
+    """Drop the compiled programs this process holds (JAX's in-memory caches and the
+    trainer cache), so that a pass pays what a fresh process pays on a warm persistent
+    cache (tracing, lowering, reading the cache back), and a long run does not exhaust the
+    process's memory mappings (each executable keeps its own)."""
+    import importlib
+
+    jax.clear_caches()
+    importlib.import_module("qjax.agents.train")._trainer.cache_clear()
+
+
 def rollout_share(config: TrainConfig, state, repeats: int) -> float:
     """The rollout stage's share of one episode, timed on ``state`` (the final batch)."""
     trainer = make_train(config)
@@ -192,6 +203,7 @@ def split_study(args, seeds: list[int], one_batch: dict) -> dict:
     episodes-to-solve distribution (unsolved seeds at the cap) against the one-batch run's
     (a permutation test of the means; the per-seed numbers differ, the float rounding
     depending on the batch)."""
+    fresh_programs()
     from qjax.parallel import train_split
 
     out, t0 = {}, time.perf_counter()
@@ -216,6 +228,7 @@ def threaded_peer(args, seeds: list[int], alone: dict, rows: dict,
     compile times (each pass compiles its own programs), the one-thread run's time over
     the threaded one's without compilation, and whether the results are equal bit for
     bit."""
+    fresh_programs()
     c0 = clock.total
     r = train(study_config("classical", args.episodes), seeds, progress=False,
               chunk_episodes=args.chunk, rollout_threads=usable_cores())
@@ -240,6 +253,7 @@ def concurrent_study(args, seeds: list[int], alone: dict) -> dict:
     (:func:`qjax.parallel.train_concurrently`, the longest first as the ensemble CLI runs
     them; compiled programs come from the persistent cache the first pass filled): wall
     time, each model's own wall, and whether every result equals the one-at-a-time run's."""
+    fresh_programs()
     from experiments.ensemble import LONGEST_FIRST
     from qjax.parallel import default_workers, train_concurrently
 
@@ -258,6 +272,7 @@ def concurrent_study(args, seeds: list[int], alone: dict) -> dict:
 def transfer_study(args, rates: dict, clock: _CompileClock, repeats: int) -> dict:
     """The transfer study's training per f_train (:func:`bench_model` rows), then the CLI's
     way from scratch: training at once, then inference (see the module docstring)."""
+    fresh_programs()
     import tempfile
 
     from qjax.parallel import default_workers
@@ -280,6 +295,7 @@ def transfer_study(args, rates: dict, clock: _CompileClock, repeats: int) -> dic
         rows[f"{frequency_label(f)} Hz"], _ = bench_model("hybrid_ps", cfg, seeds, rates,
                                                           clock, args.chunk, repeats)
     noise, info = deployment_noise("paper")
+    fresh_programs()  # the CLI's way as a fresh process runs it (persistent cache warm)
     with tempfile.TemporaryDirectory() as root:
         t0 = time.perf_counter()
         agents, _, _ = train_or_load("paper", freqs, seeds, Path(root), episodes=episodes,
@@ -320,6 +336,7 @@ def grid_study(args, seeds: list[int], clock: _CompileClock) -> dict:
     ``0 .. len(GRID_LR) x seeds - 1``: the batch's own cost with the workload of the
     50-agent run per agent). Walls, compile times, useful agent-steps, episodes and the
     time per agent-step and per batch episode without compilation."""
+    fresh_programs()
     from qjax.agents import train_batch
 
     base = study_config(args.grid_model, args.episodes)
