@@ -159,17 +159,8 @@ def bench_model(model: str, config: TrainConfig, seeds: list[int], rates: dict,
     # the rollout loop runs to each episode's longest agent (solved ones still act)
     sequential = float(np.nansum(np.nanmax(r.filled_returns()[:, :r.episodes_run], axis=0)))
     circuits = steps * CIRCUITS_PER_STEP[model]
-    floor = {"matmul_s": flop / (rates["matmul_gflops"] * 1e9)}
-    # the same FLOP at the rates of the shapes the trainer runs: the update's per-block
-    # matmuls (block rows per agent) and the rollout's one-state-per-agent mat-vecs
-    shape_floor_s = (steps * 3 * (fa + fc) / (rates["block_matmul_gflops"] * 1e9)
-                     + steps * fa / (rates["matvec_gflops"] * 1e9))
-    if model != "classical":
-        floor["circuits_s"] = circuits / rates["circuits_per_s"]
-        floor["sequential_steps_s"] = sequential * rates["loop_iteration_s"]
-    floor_s = sum(floor.values())
-    return {
-        "seeds": len(seeds), "episodes_run": r.episodes_run,
+    row = {
+        "model": model, "seeds": len(seeds), "episodes_run": r.episodes_run,
         "solved": int((r.solved_episode >= 0).sum()),
         "useful_agent_steps": steps, "forward_flop_actor": fa, "forward_flop_critic": fc,
         "useful_flop": flop, "circuit_evaluations": circuits,
@@ -179,10 +170,46 @@ def bench_model(model: str, config: TrainConfig, seeds: list[int], rates: dict,
         "wall_s": r.wall_time_s, "compile_s": compile_s, "rollout_s": run_s * share,
         "update_s": run_s * (1 - share), "host_s": r.wall_time_s - r.chunk_time_s,
         "achieved_gflops": flop / r.wall_time_s / 1e9,
-        "floor": floor, "floor_s": floor_s, "wall_over_floor": r.wall_time_s / floor_s,
-        "shape_floor_s": shape_floor_s,
-        "run_over_floor": (run_s + r.wall_time_s - r.chunk_time_s) / floor_s,
-    }, r
+    }
+    return with_floor(row, rates), r
+
+
+def with_floor(row: dict, rates: dict) -> dict:
+    """``row`` (a :func:`bench_model` row) with its floor at ``rates``: ``floor`` (its
+    parts), ``floor_s``, ``wall_over_floor``, ``run_over_floor`` (without compilation) and
+    ``shape_floor_s``."""
+    steps, fa, fc = row["useful_agent_steps"], row["forward_flop_actor"], row["forward_flop_critic"]
+    floor = {"matmul_s": row["useful_flop"] / (rates["matmul_gflops"] * 1e9)}
+    if row["model"] != "classical":
+        floor["circuits_s"] = row["circuit_evaluations"] / rates["circuits_per_s"]
+        floor["sequential_steps_s"] = row["sequential_steps"] * rates["loop_iteration_s"]
+    floor_s = sum(floor.values())
+    # the same FLOP at the rates of the shapes the trainer runs: the update's per-block
+    # matmuls (block rows per agent) and the rollout's one-state-per-agent mat-vecs
+    shape_floor_s = (steps * 3 * (fa + fc) / (rates["block_matmul_gflops"] * 1e9)
+                     + steps * fa / (rates["matvec_gflops"] * 1e9))
+    return dict(row, floor=floor, floor_s=floor_s, wall_over_floor=row["wall_s"] / floor_s,
+                shape_floor_s=shape_floor_s,
+                run_over_floor=(row["wall_s"] - row["compile_s"]) / floor_s)
+
+
+def measure_rates(seeds: int, repeats: int) -> dict:
+    """This machine's rates now: batched matmul of the update's shape, of its 50-row
+    blocks, the rollout's mat-vec, exact circuits, one loop iteration."""
+    max_steps = TrainConfig(model="classical").max_steps
+    block = TrainConfig(model="classical").block_steps
+    return {"matmul_gflops": matmul_rate(seeds, max_steps, repeats),
+            "block_matmul_gflops": matmul_rate(seeds, block, repeats),
+            "matvec_gflops": matmul_rate(seeds, 1, repeats),
+            "circuits_per_s": circuit_rate(seeds * max_steps, repeats),
+            "loop_iteration_s": loop_iteration_s(repeats)}
+
+
+def best_rates(*measured: dict) -> dict:
+    """The machine's rates over several measurements: the highest of each rate, the
+    shortest loop iteration (a shared machine only ever runs slower than it can)."""
+    return {k: (min if k == "loop_iteration_s" else max)(m[k] for m in measured)
+            for k in measured[0]}
 
 
 def permutation_p(a: np.ndarray, b: np.ndarray, *, n: int = 10_000, seed: int = 0) -> float:
@@ -392,13 +419,8 @@ def main(argv=None) -> dict:
     seeds = list(range(args.seeds))
     clock = _CompileClock()
     t0 = time.perf_counter()
-    max_steps = TrainConfig(model="classical").max_steps
+    rates = rates_start = measure_rates(args.seeds, repeats)
     block = TrainConfig(model="classical").block_steps
-    rates = {"matmul_gflops": matmul_rate(args.seeds, max_steps, repeats),
-             "block_matmul_gflops": matmul_rate(args.seeds, block, repeats),
-             "matvec_gflops": matmul_rate(args.seeds, 1, repeats),
-             "circuits_per_s": circuit_rate(args.seeds * max_steps, repeats),
-             "loop_iteration_s": loop_iteration_s(repeats)}
     print(f"[floor] batched matmul {rates['matmul_gflops']:.1f} GFLOP/s ({block}-row blocks "
           f"{rates['block_matmul_gflops']:.1f}, mat-vec {rates['matvec_gflops']:.1f}), exact circuits "
           f"{rates['circuits_per_s']:.3g}/s, loop iteration "
@@ -467,6 +489,14 @@ def main(argv=None) -> dict:
               f"({g['grid_over_alone_run']:.2f}x without compilation) for "
               f"{g['steps_ratio']:.2f}x the agent-steps; the grid's points one after another "
               f"{g['separate_wall_s']:.1f} s", flush=True)
+    # the floors at the machine's best rates, measured at the start and again now
+    payload["rates_start"], payload["rates_end"] = rates_start, measure_rates(args.seeds,
+                                                                              repeats)
+    payload["rates"] = rates = best_rates(rates_start, payload["rates_end"])
+    payload["models"] = {m: with_floor(r, rates) for m, r in rows.items()}
+    if "transfer" in payload:
+        payload["transfer"]["rows"] = {f: with_floor(r, rates)
+                                       for f, r in payload["transfer"]["rows"].items()}
     write_json(args.out, payload)
     print(markdown_table(payload))
     return payload
@@ -517,7 +547,8 @@ def markdown_table(payload: dict) -> str:
                         f"| {r['mean_capped']:.1f} | {r['mean_capped_one_batch']:.1f} "
                         f"| {r['p_value']:.2f} | {r['identical_seeds']} |")
     rows.append(f"\nStudy total {payload['study_wall_s']:.0f} s one model after another; "
-                "rates: batched matmul "
+                "rates" + (" (the best of the measurements at the start and the end of the "
+                           "run)" if "rates_end" in payload else "") + ": batched matmul "
                 f"{rates['matmul_gflops']:.0f} GFLOP/s, "
                 f"{rates.get('block_matmul_gflops', float('nan')):.0f} GFLOP/s on 50-row blocks, "
                 f"mat-vec {rates.get('matvec_gflops', float('nan')):.1f} GFLOP/s, exact circuits "

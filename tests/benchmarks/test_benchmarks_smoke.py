@@ -169,6 +169,13 @@ def test_floor_quick(tmp_path):
     parts = row["compile_s"] + row["rollout_s"] + row["update_s"] + row["host_s"]
     assert parts >= 0.99 * row["wall_s"]  # the split covers the whole wall time
     assert doc["rates"]["matmul_gflops"] > 0 and row["wall_over_floor"] > 1
+    # the floors are at the best of the rates measured at the start and the end
+    assert doc["rates"]["matmul_gflops"] == max(doc["rates_start"]["matmul_gflops"],
+                                                doc["rates_end"]["matmul_gflops"])
+    assert doc["rates"]["loop_iteration_s"] == min(doc["rates_start"]["loop_iteration_s"],
+                                                   doc["rates_end"]["loop_iteration_s"])
+    assert row["floor"]["matmul_s"] == pytest.approx(
+        row["useful_flop"] / (doc["rates"]["matmul_gflops"] * 1e9))
 
 
 def test_permutation_p_matches_exact_enumeration():
