@@ -22,9 +22,11 @@ QB1, QB2, QB4, QB5 (:meth:`qjax.quantum.DeviceNoise.fake_adonis`; a ``cz`` betwe
 is routed through QB3 by SWAPs, :meth:`qjax.quantum.Circuit.to_native`),
 ``--transfer-episodes`` sampled-policy episodes per agent and cell, unmitigated readout.
 
-Writes ``summary.json`` (every number), ``summary.md`` (the training table and the
-deployment table) and ``ansatz_scaling.png``; ``python -m experiments.docs
---ansatz-scaling <out>`` copies them into the docs and the README.
+Writes ``summary.json`` (every number, the tuning rows included), ``summary.md`` (the
+training table and the deployment table) and ``ansatz_scaling.png``; ``python -m
+experiments.docs --ansatz-scaling <out>`` copies them into the docs and the README, the
+``summary.json`` to ``docs/figures/ansatz_scaling/``, so that ``--merge
+docs/figures/ansatz_scaling NEW_RUN`` adds a later run's rows to the committed ones.
 
     python -m experiments.ansatz_scaling --tune [--ansatze ...] [--out runs/ansatz_scaling]
 
@@ -301,26 +303,45 @@ def tables(rows: list[dict], episodes: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def tuning_table(out: Path, specs: list[str]) -> str:
+def tuning_rows(out: Path, specs: list[str]) -> list[dict]:
     """The learning-rate tuning of each preset from ``<out>/tune/<preset>``: the finished
     sweep's choice (``sweep.json``) or, for a sweep stopped early, its leader when last
-    read (``sweep_status.json`` of ``experiments.sweep --status``); ``""`` if none."""
-    lines = []
+    read (``sweep_status.json`` of ``experiments.sweep --status``); presets without a sweep
+    on disk have no row."""
+    rows = []
     for spec in specs:
         d = tune_dir(out, spec)
+        row = {"ansatz": spec, "lr_used": TUNED_LR.get(spec)}
         if (d / "sweep.json").exists():
             rec = json.loads((d / "sweep.json").read_text())
             b = rec["best_summary"]
-            lines.append(f"| {spec} | {TUNED_LR.get(spec, '-')} | {b['lr']:g} | "
-                         f"{b['n_solved']}/{b['n']} | {b['mean_capped']:.0f} | "
-                         f"{'yes' if rec['best_on_edge']['lr'] else 'no'} | complete |")
+            rows.append(dict(row, choice=b["lr"], solved=b["n_solved"], n=b["n"],
+                             mean_capped=b["mean_capped"],
+                             on_edge=bool(rec["best_on_edge"]["lr"]), complete=True))
         elif (d / "sweep_status.json").exists():
             st = json.loads((d / "sweep_status.json").read_text())
             lead = next(p for p in st["points"] if p["lr"] == st["leader"]["lr"])
-            lines.append(f"| {spec} | {TUNED_LR.get(spec, '-')} | {st['leader']['lr']:g} | "
-                         f"{lead['n_solved']}/{lead['n']} | {lead['lo']:.0f}-{lead['hi']:.0f} | "
-                         f"- | stopped at episode {st['episodes_done']} of {st['episodes']} "
-                         f"(leader, {'decided' if st['decided'] else 'undecided'}) |")
+            rows.append(dict(row, choice=st["leader"]["lr"], solved=lead["n_solved"],
+                             n=lead["n"], lo=lead["lo"], hi=lead["hi"], complete=False,
+                             episodes_done=st["episodes_done"], episodes=st["episodes"],
+                             decided=bool(st["decided"])))
+    return rows
+
+
+def tuning_markdown(rows: list[dict]) -> str:
+    """The tuning table of :func:`tuning_rows` rows; ``""`` if none."""
+    lines = []
+    for r in rows:
+        used = "-" if r["lr_used"] is None else r["lr_used"]
+        if r["complete"]:
+            lines.append(f"| {r['ansatz']} | {used} | {r['choice']:g} | {r['solved']}/{r['n']} "
+                         f"| {r['mean_capped']:.0f} | {'yes' if r['on_edge'] else 'no'} "
+                         "| complete |")
+        else:
+            lines.append(f"| {r['ansatz']} | {used} | {r['choice']:g} | {r['solved']}/{r['n']} "
+                         f"| {r['lo']:.0f}-{r['hi']:.0f} | - | stopped at episode "
+                         f"{r['episodes_done']} of {r['episodes']} (leader, "
+                         f"{'decided' if r['decided'] else 'undecided'}) |")
     if not lines:
         return ""
     return ("Learning-rate tuning (the procedure of docs/advantage.md: hybrid_exact, seeds "
@@ -331,17 +352,25 @@ def tuning_table(out: Path, specs: list[str]) -> str:
             "| sweep |\n|---|---|---|---|---|---|---|\n" + "\n".join(lines) + "\n")
 
 
-def write(rows, out: Path, episodes: int) -> None:
+def tuning_table(out: Path, specs: list[str]) -> str:
+    """:func:`tuning_markdown` of the sweeps under ``out``."""
+    return tuning_markdown(tuning_rows(out, specs))
+
+
+def write(rows, out: Path, episodes: int, tuning: list[dict] | None = None) -> None:
+    """``summary.json`` (the rows and the tuning rows), ``summary.md`` and the figure;
+    ``tuning`` default: the sweeps under ``out`` (:func:`tuning_rows`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps({"rows": rows},
-                                                 indent=1))
-    tuning = tuning_table(out, list(dict.fromkeys(r["ansatz"] for r in rows)))
-    (out / "summary.md").write_text(tables(rows, episodes) + ("\n" + tuning if tuning else ""))
+    if tuning is None:
+        tuning = tuning_rows(out, list(dict.fromkeys(r["ansatz"] for r in rows)))
+    (out / "summary.json").write_text(json.dumps({"rows": rows, "tuning": tuning}, indent=1))
+    md = tuning_markdown(tuning)
+    (out / "summary.md").write_text(tables(rows, episodes) + ("\n" + md if md else ""))
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 4.5))
     for i, r in enumerate(rows):
         se = np.asarray(r["solved_episode"], float)
@@ -370,18 +399,30 @@ def write(rows, out: Path, episodes: int) -> None:
     plt.close(fig)
 
 
-def merge(run_dirs: list[Path]) -> list[dict]:
-    """The rows of several runs' ``summary.json``, ordered by qubits, ansatz, then model
-    (exact first); an (ansatz, model) present twice is refused."""
-    rows, seen = [], set()
+def merge(run_dirs: list[Path], out: Path | None = None) -> tuple[list[dict], list[dict]]:
+    """The rows of several runs' ``summary.json`` (a run's own, or the copy
+    ``python -m experiments.docs`` keeps in ``docs/figures/ansatz_scaling``), ordered by
+    qubits, ansatz, then model (exact first), an (ansatz, model) present twice refused;
+    and the tuning rows, per preset the sweeps on disk under ``out`` first, then a
+    complete sweep of the merged runs before a stopped one."""
+    rows, seen, tuning = [], set(), {}
     for d in run_dirs:
-        for r in json.loads((d / "summary.json").read_text())["rows"]:
+        data = json.loads((d / "summary.json").read_text())
+        for r in data["rows"]:
             key = (r["ansatz"], r["model"])
             if key in seen:
                 raise ValueError(f"{key} is in two of the merged runs")
             seen.add(key)
             rows.append(r)
-    return sorted(rows, key=lambda r: (r["qubits"], r["ansatz"], MODELS.index(r["model"])))
+        for t in data.get("tuning", []):
+            if t["ansatz"] not in tuning or (t["complete"] and
+                                             not tuning[t["ansatz"]]["complete"]):
+                tuning[t["ansatz"]] = t
+    rows.sort(key=lambda r: (r["qubits"], r["ansatz"], MODELS.index(r["model"])))
+    specs = list(dict.fromkeys(r["ansatz"] for r in rows))
+    if out is not None:
+        tuning.update({t["ansatz"]: t for t in tuning_rows(out, specs)})
+    return rows, [tuning[s] for s in specs if s in tuning]
 
 
 def main(argv=None):
@@ -389,9 +430,11 @@ def main(argv=None):
     if args.tune:
         print("TUNED_LR =", tune(args))
         return
-    rows = merge(args.merge) if args.merge else run(args)
     if args.merge:
-        write(rows, args.out, args.episodes)
+        rows, tuning = merge(args.merge, args.out)
+        write(rows, args.out, args.episodes, tuning)
+    else:
+        rows = run(args)
     print(f"wrote {args.out / 'summary.md'} and {args.out / 'ansatz_scaling.png'}")
     print(tables(rows, args.episodes))
 

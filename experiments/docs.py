@@ -105,10 +105,13 @@ def ensemble_blocks(run_dir: Path, figures_dir: Path) -> dict[str, str]:
 
 
 def ansatz_scaling_blocks(run_dir: Path, figures_dir: Path) -> dict[str, str]:
-    """The ansatz-scaling study's ``summary.md`` tables and its figure."""
+    """The ansatz-scaling study's ``summary.md`` tables; its figure and ``summary.json``
+    are copied beside the docs (``experiments.ansatz_scaling --merge`` reads that copy, so
+    a later run can add rows to these without rerunning them)."""
     dest = figures_dir / "ansatz_scaling"
     dest.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(run_dir / "ansatz_scaling.png", dest / "ansatz_scaling.png")
+    for name in ("ansatz_scaling.png", "summary.json"):
+        shutil.copyfile(run_dir / name, dest / name)
     return {"ansatz_scaling/summary": (run_dir / "summary.md").read_text()}
 
 
@@ -180,7 +183,7 @@ def main(argv=None) -> int:
                 if not (args.ensemble / name).is_file():
                     raise ValueError(f"{args.ensemble} holds no {name}: not an ensemble run")
         if args.ansatz_scaling is not None:
-            for name in ("summary.md", "ansatz_scaling.png"):
+            for name in ("summary.md", "summary.json", "ansatz_scaling.png"):
                 if not (args.ansatz_scaling / name).is_file():
                     raise ValueError(f"{args.ansatz_scaling} holds no {name}: not an "
                                      "ansatz-scaling run")

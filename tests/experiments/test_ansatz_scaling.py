@@ -58,11 +58,43 @@ def test_merge_orders_rows_and_refuses_duplicates(tmp_path):
 
     a = run("a", [row("paper", "hybrid_ps", 1), row("skolik:2", "hybrid_exact", 2)])
     b = run("b", [row("hsiao:4", "hybrid_exact", 4), row("paper", "hybrid_exact", 1)])
-    got = [(r["ansatz"], r["model"]) for r in ansatz_scaling.merge([a, b])]
+    got = [(r["ansatz"], r["model"]) for r in ansatz_scaling.merge([a, b])[0]]
     assert got == [("paper", "hybrid_exact"), ("paper", "hybrid_ps"),
                    ("skolik:2", "hybrid_exact"), ("hsiao:4", "hybrid_exact")]
     with pytest.raises(ValueError, match="in two of the merged runs"):
         ansatz_scaling.merge([a, a])
+
+
+def test_tuning_rows_travel_with_the_summary(tmp_path):
+    """A run's ``summary.json`` keeps its tuning rows, so a merge of summaries alone (the
+    sweeps' directories gone) still writes the tuning table; a complete sweep wins over a
+    stopped one, and a sweep on disk under ``--out`` over both."""
+    def run(name, tuning):
+        d = tmp_path / name
+        d.mkdir()
+        rows = [{"ansatz": t["ansatz"], "model": "hybrid_exact", "qubits": 2} for t in tuning]
+        (d / "summary.json").write_text(json.dumps({"rows": rows, "tuning": tuning}))
+        return d
+
+    stopped = {"ansatz": "skolik:2", "lr_used": 0.01, "choice": 0.02, "solved": 3, "n": 16,
+               "lo": 400.0, "hi": 900.0, "complete": False, "episodes_done": 300,
+               "episodes": 1500, "decided": False}
+    done = {"ansatz": "hsiao:2", "lr_used": 0.01, "choice": 0.01, "solved": 7, "n": 16,
+            "mean_capped": 1135.2, "on_edge": False, "complete": True}
+    a, b = run("a", [stopped]), run("b", [done])
+    rows, tuning = ansatz_scaling.merge([a, b])
+    assert [r["ansatz"] for r in rows] == [t["ansatz"] for t in tuning] == ["hsiao:2",
+                                                                            "skolik:2"]
+    md = ansatz_scaling.tuning_markdown(tuning)
+    assert "| hsiao:2 | 0.01 | 0.01 | 7/16 | 1135 | no | complete |" in md
+    assert "| skolik:2 | 0.01 | 0.02 | 3/16 | 400-900 | - | stopped at episode 300" in md
+    sweep = ansatz_scaling.tune_dir(tmp_path / "out", "skolik:2")
+    sweep.mkdir(parents=True)
+    (sweep / "sweep.json").write_text(json.dumps({
+        "best_summary": {"lr": 0.01, "n_solved": 12, "n": 16, "mean_capped": 913.0},
+        "best_on_edge": {"lr": False}}))
+    _, tuning = ansatz_scaling.merge([a, b], tmp_path / "out")
+    assert tuning[1]["complete"] and tuning[1]["solved"] == 12
 
 
 @pytest.mark.slow

@@ -128,6 +128,7 @@ def test_ansatz_scaling_and_circuit_checks_fill_their_markers(tmp_path):
     run.mkdir()
     (run / "summary.md").write_text("| ansatz | model |\n|---|---|\n| hsiao:2 | hybrid_ps |\n")
     (run / "ansatz_scaling.png").write_bytes(b"\x89PNG\r\n\x1a\nfake")
+    (run / "summary.json").write_text('{"rows": [], "tuning": []}')
     checks = tmp_path / "checks.json"
     checks.write_text(json.dumps({"statevector_n2": {"worst_abs_diff": 3.1e-7, "limit": 2e-6},
                                   "aer_fake_adonis_2-0": {"worst_z": 2.25, "limit": 5.0,
@@ -144,6 +145,9 @@ def test_ansatz_scaling_and_circuit_checks_fill_their_markers(tmp_path):
     assert "| statevector_n2 | worst abs diff 3.1e-07 | 2e-06 |" in text
     assert "| aer_fake_adonis_2-0 | worst z 2.25 | 5 |" in text
     assert (docs_dir / "figures" / "ansatz_scaling" / "ansatz_scaling.png").is_file()
+    # the run's data travels with the docs, for a later --merge
+    assert (docs_dir / "figures" / "ansatz_scaling" / "summary.json").read_text() == \
+        (run / "summary.json").read_text()
     assert docs.main(["--ansatz-scaling", str(tmp_path), "--docs", str(docs_dir)]) == 2
 
 
