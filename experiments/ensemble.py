@@ -515,9 +515,6 @@ def run_dirs(d: Path, seeds, split: int) -> list[tuple[Path, list[int]]]:
     """The run directories of one model and their seeds: ``d`` itself, or with ``split``
     parts ``d/part_<k>`` (:func:`qjax.parallel.split_jobs`). A directory holding the other
     layout is refused: a split run resumes only split the same way."""
-    parts = [(j.get("out_dir", d), j["seeds"])
-             for j in parallel.split_jobs(None, seeds, parts=split,
-                                          **({"out_dir": d} if split > 1 else {}))]
     if split == 1:
         if (d / "part_0").exists():
             raise CheckpointError(f"{d} holds a run split into parts (part_0, ...): rerun "
@@ -525,7 +522,8 @@ def run_dirs(d: Path, seeds, split: int) -> list[tuple[Path, list[int]]]:
         return [(d, list(seeds))]
     if run_status(d) is not None:
         raise CheckpointError(f"{d} holds a run trained as one batch: rerun without --split")
-    return parts
+    return [(j["out_dir"], j["seeds"])
+            for j in parallel.split_jobs(None, seeds, parts=split, out_dir=d)]
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None):
@@ -566,9 +564,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         stopped = []
         for m in configs:
-            status = run_status(args.out / m)
-            if status is None or not status.complete:
-                stopped.append(f"{status.episodes_done if status else 0} ({m})")
+            for d, _ in run_dirs(args.out / m, args.seeds, args.split):
+                status = run_status(d)
+                if status is None or not status.complete:
+                    part = f", {d.name}" if d.name.startswith("part_") else ""
+                    stopped.append(f"{status.episodes_done if status else 0} ({m}{part})")
         print(f"\ninterrupted at episode {', '.join(stopped)}; rerun with --resume",
               file=sys.stderr, flush=True)
         return 130
@@ -604,7 +604,10 @@ def _train_models(configs: dict, args: argparse.Namespace, mesh) -> tuple[dict, 
                 results[m], wall[m] = r, r.wall_time_s
         else:  # every model's parts at once, the longest model's first
             jobs = {m: parallel.split_jobs(configs[m], args.seeds, parts=args.split,
-                                           out_dir=args.out / m, desc=m, **kw) for m in order}
+                                           out_dir=args.out / m, **kw) for m in order}
+            for m in order:
+                for k, j in enumerate(jobs[m]):
+                    j["desc"] = f"{m} {k + 1}/{args.split}"
             done = iter(parallel.train_concurrently([j for m in order for j in jobs[m]],
                                                     workers=args.jobs))
             for m in order:
