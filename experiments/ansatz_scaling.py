@@ -25,8 +25,9 @@ is routed through QB3 by SWAPs, :meth:`qjax.quantum.Circuit.to_native`),
 Writes ``summary.json`` (every number, the tuning rows included), ``summary.md`` (the
 training table and the deployment table) and ``ansatz_scaling.png``; ``python -m
 experiments.docs --ansatz-scaling <out>`` copies them into the docs and the README, the
-``summary.json`` to ``docs/figures/ansatz_scaling/``, so that ``--merge
-docs/figures/ansatz_scaling NEW_RUN`` adds a later run's rows to the committed ones.
+``summary.json`` to ``docs/figures/ansatz_scaling/`` (from the first such refresh on), so
+that ``--merge docs/figures/ansatz_scaling NEW_RUN`` adds a later run's rows to the
+committed ones.
 
     python -m experiments.ansatz_scaling --tune [--ansatze ...] [--out runs/ansatz_scaling]
 
@@ -407,6 +408,8 @@ def merge(run_dirs: list[Path], out: Path | None = None) -> tuple[list[dict], li
     complete sweep of the merged runs before a stopped one."""
     rows, seen, tuning = [], set(), {}
     for d in run_dirs:
+        if not (d / "summary.json").is_file():
+            raise ValueError(f"{d} holds no summary.json (not an ansatz_scaling run)")
         data = json.loads((d / "summary.json").read_text())
         for r in data["rows"]:
             key = (r["ansatz"], r["model"])
@@ -431,7 +434,10 @@ def main(argv=None):
         print("TUNED_LR =", tune(args))
         return
     if args.merge:
-        rows, tuning = merge(args.merge, args.out)
+        try:
+            rows, tuning = merge(args.merge, args.out)
+        except ValueError as e:
+            raise SystemExit(f"error: {e}") from None
         write(rows, args.out, args.episodes, tuning)
     else:
         rows = run(args)

@@ -7,7 +7,8 @@
 Each model's seeds train as one vmapped, jitted batch (:func:`qjax.agents.train`), the
 models at once on ``--jobs`` threads (default: the CPU cores; the results do not depend on
 it, :func:`qjax.parallel.train_concurrently`). ``--split N`` trains each model as N batches
-of consecutive seeds instead, every part at once (:func:`qjax.parallel.split_jobs`): faster
+of consecutive seeds instead, the parts at once on ``--jobs`` threads
+(:func:`qjax.parallel.split_jobs`): faster
 on several cores, and each seed's result then depends on the seeds that share its batch
 (the same distribution over seeds, not the same numbers; checkpoints in
 ``<model>/part_<k>/``). Writes
@@ -259,8 +260,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="discard the checkpoints of a run already in --out and start over")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--jobs", type=_cli.positive_int("--jobs"), default=None,
-                   help="models trained at once, each on its own thread (default: the CPU "
-                        "cores; results are the same for any value)")
+                   help="models (with --split: parts) trained at once, each on its own "
+                        "thread (default: the CPU cores; results are the same for any "
+                        "value)")
     p.add_argument("--split", type=_cli.positive_int("--split"), default=1, metavar="N",
                    help="train each model as N batches of consecutive seeds, all at once on "
                         "--jobs threads (faster on several cores; each seed's result then "
@@ -282,6 +284,8 @@ def parse_args(argv=None) -> argparse.Namespace:
             p.error(f"--tune runs the fixed tuning procedure (seeds {TUNING_SEEDS[0]}-"
                     f"{TUNING_SEEDS[-1]}, {TUNING_EPISODES} episodes, classical and "
                     f"hybrid_exact): it does not take {', '.join(given)}")
+    if args.tune and args.split != 1:
+        p.error("--tune runs the fixed tuning procedure: it does not take --split")
     if args.split > 1 and (args.shard is not None or args.coordinator):
         p.error("--split trains the parts on threads of one process: it does not combine "
                 "with sharding or a multi-process run")
@@ -290,6 +294,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     for k, v in RUN_DEFAULTS.items():
         if getattr(args, k) is None:
             setattr(args, k, v)
+    if args.split > len(args.seeds):
+        p.error(f"--split {args.split}: more batches than seeds ({len(args.seeds)})")
     return args
 
 
@@ -364,11 +370,14 @@ def _fmt(mean, std) -> str:
     return f"{mean:.1f} ± {std:.1f}"
 
 
-def write_outputs(out: Path, results: dict, configs: dict, wall: dict, seeds) -> str:
+def write_outputs(out: Path, results: dict, configs: dict, wall: dict, seeds,
+                  split: int = 1) -> str:
     out.mkdir(parents=True, exist_ok=True)
     summary = {m: r.summary() for m, r in results.items()}
     payload = {
         "seeds": list(map(int, seeds)),
+        # batches per model (--split): per-seed results depend on it
+        "split": int(split),
         "models": {m: {"config": configs[m].to_dict(), "summary": summary[m],
                        "solved_episode": results[m].solved_episode.tolist(),
                        "returns": [[None if np.isnan(x) else float(x) for x in row]
@@ -411,6 +420,9 @@ def write_outputs(out: Path, results: dict, configs: dict, wall: dict, seeds) ->
                      sm["n_solved"], sm["n_seeds"], sm["solved_fraction"],
                      sm["mean_episodes_capped"], p["mean"], p["std"], wall[m]])
     table = header + "\n".join(lines) + "\n"
+    if split > 1:
+        table += (f"\nEach model trained as {split} batches of consecutive seeds (--split "
+                  f"{split}): per seed, other numbers than one batch's.\n")
     (out / "summary.md").write_text(table)
     with open(out / "summary.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -511,17 +523,30 @@ def prepare_run_dir(d: Path, config: TrainConfig, seeds, *, resume: bool,
                           "discard it")
 
 
-def run_dirs(d: Path, seeds, split: int) -> list[tuple[Path, list[int]]]:
+def run_dirs(d: Path, seeds, split: int, *, overwrite: bool = False
+             ) -> list[tuple[Path, list[int]]]:
     """The run directories of one model and their seeds: ``d`` itself, or with ``split``
-    parts ``d/part_<k>`` (:func:`qjax.parallel.split_jobs`). A directory holding the other
-    layout is refused: a split run resumes only split the same way."""
+    parts ``d/part_<k>`` (:func:`qjax.parallel.split_jobs`). A directory holding another
+    layout (one batch, or another number of parts) is refused, or with ``overwrite``
+    cleared of it."""
+    import shutil
+
+    parts = sorted(d.glob("part_*")) if d.is_dir() else []
+    want = [d] if split == 1 else [d / f"part_{k}" for k in range(split)]
+    stale = [p for p in parts if p not in want or len(parts) != split]
+    if split > 1 and run_status(d) is not None:
+        stale.append(d)
+    if stale and not overwrite:
+        trained = (f"--split {len(parts)}" if parts else "one batch (no --split)")
+        raise CheckpointError(f"{d} holds a run trained as {trained}: rerun with that, or "
+                              "add --overwrite to discard it")
+    for p in stale:
+        if p == d:
+            discard_run(d)
+        else:
+            shutil.rmtree(p)
     if split == 1:
-        if (d / "part_0").exists():
-            raise CheckpointError(f"{d} holds a run split into parts (part_0, ...): rerun "
-                                  "with the --split it was trained with")
         return [(d, list(seeds))]
-    if run_status(d) is not None:
-        raise CheckpointError(f"{d} holds a run trained as one batch: rerun without --split")
     return [(j["out_dir"], j["seeds"])
             for j in parallel.split_jobs(None, seeds, parts=split, out_dir=d)]
 
@@ -550,7 +575,8 @@ def main(argv=None) -> int:
                      if mesh is not None else args.seeds)
         for m, c in configs.items():
             if jax.process_count() == 1:
-                for d, seeds in run_dirs(args.out / m, dir_seeds, args.split):
+                for d, seeds in run_dirs(args.out / m, dir_seeds, args.split,
+                                         overwrite=args.overwrite):
                     prepare_run_dir(d, c, seeds, resume=args.resume, overwrite=args.overwrite)
     except (ValueError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -577,7 +603,7 @@ def main(argv=None) -> int:
         return 2
     if jax.process_index() != 0:  # every process holds the gathered result; one writes
         return 0
-    table = write_outputs(args.out, results, configs, wall, args.seeds)
+    table = write_outputs(args.out, results, configs, wall, args.seeds, args.split)
     print()
     print(table)
     print(f"total wall time {time.perf_counter() - t_all:.0f} s; wrote {args.out}")
@@ -607,7 +633,7 @@ def _train_models(configs: dict, args: argparse.Namespace, mesh) -> tuple[dict, 
                                            out_dir=args.out / m, **kw) for m in order}
             for m in order:
                 for k, j in enumerate(jobs[m]):
-                    j["desc"] = f"{m} {k + 1}/{args.split}"
+                    j["desc"] = f"{m} part_{k}"
             done = iter(parallel.train_concurrently([j for m in order for j in jobs[m]],
                                                     workers=args.jobs))
             for m in order:

@@ -63,6 +63,8 @@ def test_merge_orders_rows_and_refuses_duplicates(tmp_path):
                    ("skolik:2", "hybrid_exact"), ("hsiao:4", "hybrid_exact")]
     with pytest.raises(ValueError, match="in two of the merged runs"):
         ansatz_scaling.merge([a, a])
+    with pytest.raises(ValueError, match="no summary.json"):
+        ansatz_scaling.merge([a, tmp_path])
 
 
 def test_tuning_rows_travel_with_the_summary(tmp_path):

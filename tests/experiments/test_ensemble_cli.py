@@ -137,13 +137,20 @@ def test_split_trains_each_part_as_its_own_batch(tiny_out, tmp_path, capsys):
     again = json.loads((out / "results.json").read_text())["models"]["hybrid_exact"]
     assert (again["returns"], again["solved_episode"]) == (res["returns"],
                                                            res["solved_episode"])
+    assert json.loads((out / "results.json").read_text())["split"] == 2
     capsys.readouterr()
+    # another layout is refused, naming the one on disk, before any training
     assert ensemble.main(TINY + ["--models", "hybrid_exact", "--out", str(out),
                                  "--resume"]) == 2
-    assert "split into parts" in capsys.readouterr().err
-    assert ensemble.main(args[:-1] + ["3"]) == 2  # more parts than seeds
-    assert "parts" in capsys.readouterr().err
+    assert "trained as --split 2" in capsys.readouterr().err
     assert ensemble.main(TINY + ["--out", str(tiny_out), "--resume", "--split", "2"]) == 2
-    assert "one batch" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        ensemble.parse_args(TINY + ["--split", "2", "--shard"])
+    assert "trained as one batch" in capsys.readouterr().err
+    # --overwrite discards the other layout: one batch again, the parts gone
+    assert ensemble.main(TINY + ["--models", "hybrid_exact", "--out", str(out),
+                                 "--overwrite"]) == 0
+    assert not list((out / "hybrid_exact").glob("part_*"))
+    assert json.loads((out / "results.json").read_text())["split"] == 1
+    for bad in (args[:-1] + ["3"], TINY + ["--split", "2", "--shard"],
+                ["--tune", "--split", "2"]):  # more parts than seeds; sharded; tuning
+        with pytest.raises(SystemExit):
+            ensemble.parse_args(bad)
