@@ -33,7 +33,7 @@ from jax import lax
 from qjax.agents.config import TrainConfig
 from qjax.agents.losses import discounted_returns, normalize_over_valid, policy_entropy
 from qjax.agents.state import BlockLayout, TrainState
-from qjax.env import reset, step
+from qjax.env import CartPoleState, reset, step
 from qjax.models import pqc_output_shape
 from qjax.quantum.sampling import binomial_uniforms
 
@@ -82,8 +82,8 @@ class Rollout(NamedTuple):
 
 class _Carry(NamedTuple):
     t: jax.Array
-    obs: jax.Array
-    env_state: Any
+    obs: jax.Array   # (4,) CartPole's state variables, which are its observation
+    time: jax.Array  # CartPole's step counter (the rest of its state)
     done: jax.Array
     traj: Transition
     entropy_sum: jax.Array
@@ -155,8 +155,12 @@ def make_rollout(config: TrainConfig, actor):
         j = c.t % block
         z, logits = policy(actor_params, c.obs, noise, j)
         action = jnp.argmax(noise[0][j] + logits).astype(jnp.int32)
+        # the state rebuilt from the observation (its four variables) and the counter: one
+        # carried array instead of five, one select and one loop copy per step, not five
+        env_state = CartPoleState(x=c.obs[0], x_dot=c.obs[1], theta=c.obs[2],
+                                  theta_dot=c.obs[3], time=c.time)
         next_obs, next_state, reward, terminated, truncated, _ = step(
-            k_act, c.env_state, action, env_params)  # (CartPole ignores its key)
+            k_act, env_state, action, env_params)  # (CartPole ignores its key)
         valid = ~c.done
         tr, t = c.traj, c.t
         traj = Transition(
@@ -169,8 +173,7 @@ def make_rollout(config: TrainConfig, actor):
         # after the end, the carry holds s_T (the state the bootstrap value is taken in)
         return _Carry(
             t=t + 1, obs=jnp.where(c.done, c.obs, next_obs),
-            env_state=jax.tree.map(lambda o, n: jnp.where(c.done, o, n), c.env_state,
-                                   next_state),
+            time=jnp.where(c.done, c.time, next_state.time),
             done=c.done | terminated | truncated, traj=traj,
             entropy_sum=c.entropy_sum + entropy,
             max_abs_logit=jnp.maximum(c.max_abs_logit, big))
@@ -194,7 +197,7 @@ def make_rollout(config: TrainConfig, actor):
 
         # the loop stops once every agent of the batch is done (t_end <= max_steps)
         c = lax.while_loop(running, env_block, _Carry(
-            t=jnp.zeros((), jnp.int32), obs=obs0, env_state=env_state0,
+            t=jnp.zeros((), jnp.int32), obs=obs0, time=env_state0.time,
             done=jnp.zeros((), bool), traj=empty, entropy_sum=zeros(()),
             max_abs_logit=zeros(())))
         return Rollout(traj=c.traj, final_obs=c.obs, t_end=c.t, entropy_sum=c.entropy_sum,
