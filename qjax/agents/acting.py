@@ -81,9 +81,8 @@ class Rollout(NamedTuple):
 
 
 class _Carry(NamedTuple):
-    t: jax.Array
-    obs: jax.Array   # (4,) CartPole's state variables, which are its observation
-    time: jax.Array  # CartPole's step counter (the rest of its state)
+    t: jax.Array    # steps taken: CartPole's step counter while the agent runs
+    obs: jax.Array  # (4,) CartPole's state variables, which are its observation
     done: jax.Array
     traj: Transition
     entropy_sum: jax.Array
@@ -155,11 +154,13 @@ def make_rollout(config: TrainConfig, actor):
         j = c.t % block
         z, logits = policy(actor_params, c.obs, noise, j)
         action = jnp.argmax(noise[0][j] + logits).astype(jnp.int32)
-        # the state rebuilt from the observation (its four variables) and the counter: one
-        # carried array instead of five, one select and one loop copy per step, not five
+        # the state rebuilt from the observation (its four variables) and the loop's step
+        # count (its counter until the agent is done; after that the step's results are
+        # discarded): one carried array, not five beside the observation, each of which
+        # would cost a select and a loop copy per step
         env_state = CartPoleState(x=c.obs[0], x_dot=c.obs[1], theta=c.obs[2],
-                                  theta_dot=c.obs[3], time=c.time)
-        next_obs, next_state, reward, terminated, truncated, _ = step(
+                                  theta_dot=c.obs[3], time=c.t)
+        next_obs, _, reward, terminated, truncated, _ = step(
             k_act, env_state, action, env_params)  # (CartPole ignores its key)
         valid = ~c.done
         tr, t = c.traj, c.t
@@ -173,13 +174,12 @@ def make_rollout(config: TrainConfig, actor):
         # after the end, the carry holds s_T (the state the bootstrap value is taken in)
         return _Carry(
             t=t + 1, obs=jnp.where(c.done, c.obs, next_obs),
-            time=jnp.where(c.done, c.time, next_state.time),
             done=c.done | terminated | truncated, traj=traj,
             entropy_sum=c.entropy_sum + entropy,
             max_abs_logit=jnp.maximum(c.max_abs_logit, big))
 
     def rollout(actor_params, keys: EpisodeKeys, axis_name=None) -> Rollout:
-        obs0, env_state0 = reset(keys.reset, env_params)
+        obs0, _ = reset(keys.reset, env_params)  # (the state is obs0 and step 0)
         zeros = functools.partial(jnp.zeros, dtype=obs0.dtype)
         empty = Transition(obs=zeros((t_pad, 4)), action=jnp.zeros((t_pad,), jnp.int32),
                            reward=zeros((t_pad,)), terminated=jnp.zeros((t_pad,), bool),
@@ -197,7 +197,7 @@ def make_rollout(config: TrainConfig, actor):
 
         # the loop stops once every agent of the batch is done (t_end <= max_steps)
         c = lax.while_loop(running, env_block, _Carry(
-            t=jnp.zeros((), jnp.int32), obs=obs0, time=env_state0.time,
+            t=jnp.zeros((), jnp.int32), obs=obs0,
             done=jnp.zeros((), bool), traj=empty, entropy_sum=zeros(()),
             max_abs_logit=zeros(())))
         return Rollout(traj=c.traj, final_obs=c.obs, t_end=c.t, entropy_sum=c.entropy_sum,
