@@ -55,7 +55,7 @@ import numpy as np
 
 from benchmarks._common import base_parser, time_call, write_json
 from qjax.agents import TrainConfig, init_batch, make_train, train
-from qjax.agents.train import usable_cores
+from qjax.agents.train import _trainer, usable_cores
 from qjax.models import MODEL_NAMES
 
 #: circuit evaluations per agent-step: acting (actor), the update's forward passes (the
@@ -123,10 +123,8 @@ def fresh_programs() -> None:
     trainer cache), so that a pass pays what a fresh process pays on a warm persistent
     cache (tracing, lowering, reading the cache back), and a long run does not exhaust the
     process's memory mappings (each executable keeps its own)."""
-    import importlib
-
     jax.clear_caches()
-    importlib.import_module("qjax.agents.train")._trainer.cache_clear()
+    _trainer.cache_clear()
 
 
 def rollout_share(config: TrainConfig, state, repeats: int) -> float:

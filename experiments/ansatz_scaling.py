@@ -353,11 +353,6 @@ def tuning_markdown(rows: list[dict]) -> str:
             "| sweep |\n|---|---|---|---|---|---|---|\n" + "\n".join(lines) + "\n")
 
 
-def tuning_table(out: Path, specs: list[str]) -> str:
-    """:func:`tuning_markdown` of the sweeps under ``out``."""
-    return tuning_markdown(tuning_rows(out, specs))
-
-
 def write(rows, out: Path, episodes: int, tuning: list[dict] | None = None) -> None:
     """``summary.json`` (the rows and the tuning rows), ``summary.md`` and the figure;
     ``tuning`` default: the sweeps under ``out`` (:func:`tuning_rows`)."""

@@ -128,10 +128,11 @@ def test_tuning_table_reads_finished_and_stopped_sweeps(tmp_path):
         "episodes_done": 400, "episodes": 1500, "leader": {"lr": 0.01}, "decided": False,
         "points": [{"lr": 0.005, "n_solved": 5, "n": 16, "lo": 372.1, "hi": 1127.7},
                    {"lr": 0.01, "n_solved": 7, "n": 16, "lo": 346.7, "hi": 964.9}]}))
-    md = ansatz_scaling.tuning_table(tmp_path, ["hsiao:2", "skolik:4", "paper"])
+    md = ansatz_scaling.tuning_markdown(
+        ansatz_scaling.tuning_rows(tmp_path, ["hsiao:2", "skolik:4", "paper"]))
     lr = ansatz_scaling.TUNED_LR
     assert f"| hsiao:2 | {lr['hsiao:2']} | 0.01 | 7/16 | 1135 | no | complete |" in md
     assert (f"| skolik:4 | {lr['skolik:4']} | 0.01 | 7/16 | 347-965 | - | stopped at episode "
             "400 of 1500 (leader, undecided) |") in md
     assert "| paper |" not in md  # no sweep on disk: no row
-    assert ansatz_scaling.tuning_table(tmp_path, ["paper"]) == ""
+    assert ansatz_scaling.tuning_markdown(ansatz_scaling.tuning_rows(tmp_path, ["paper"])) == ""
