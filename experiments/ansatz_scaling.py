@@ -198,8 +198,31 @@ def _solve_stats(se: np.ndarray) -> dict:
                                       if solved.size > 1 else None)}
 
 
-def run_one(spec: str, model: str, args) -> dict:
-    """Train (or read back) one ensemble and deploy it on fake-Adonis noise."""
+def _transfer_settings(args, noise, noise_info) -> dict:
+    """What a row's deployment depends on besides the trained agents, as ``summary.json``
+    records it."""
+    from qjax.transfer import noise_record
+
+    return json.loads(json.dumps({
+        "frequencies_hz": list(args.transfer_frequencies), "shots": list(args.transfer_shots),
+        "episodes_per_agent": int(args.transfer_episodes),
+        "noise": noise_record(noise, noise_info)}))
+
+
+def _same_run(prev: dict, row: dict, settings: dict) -> bool:
+    """Whether ``prev`` (a row of an earlier call) deployed the ensemble of ``row`` (this
+    call's read-back of a finished training: the same per-seed solve episodes) with the same
+    settings."""
+    keys = ("ansatz", "model", "episodes", "lr", "seeds", "solved_episode")
+    t = prev.get("transfer", {})
+    return (all(prev.get(k) == row[k] for k in keys)
+            and all(t.get(k) == v for k, v in settings.items()))
+
+
+def run_one(spec: str, model: str, args, previous: list[dict] = ()) -> dict:
+    """Train (or read back) one ensemble and deploy it on fake-Adonis noise; a finished
+    ensemble whose deployment ``previous`` (the rows of an earlier call's ``summary.json``)
+    holds with the same settings is not deployed again."""
     import jax
 
     from qjax.agents import train
@@ -219,11 +242,17 @@ def run_one(spec: str, model: str, args) -> dict:
            "solved_episode": se.tolist(),
            # this call's wall time: the training's, or only the read-back of a finished run
            "train_wall_s": round(res.wall_time_s, 1), "trained_now": not finished}
+    noise, noise_info = device_noise(spec)
+    settings = _transfer_settings(args, noise, noise_info)
+    done = next((p["transfer"] for p in previous if finished and _same_run(p, row, settings)),
+                None)
+    if done is not None:  # this finished ensemble's deployment, recorded by an earlier call
+        row["transfer"] = done
+        return row
     actor, _ = cfg.make_models()
     agents = AgentBatch(actor=actor, actor_params=res.actor_params,
                         train_frequency_hz=np.full(se.size, cfg.frequency_hz),
                         seeds=np.asarray(res.seeds), solved_episode=se)
-    noise, noise_info = device_noise(spec)
     t0 = time.perf_counter()
     tr = run_transfer(jax.random.key(0), agents,
                       inference_frequencies_hz=args.transfer_frequencies,
@@ -255,9 +284,11 @@ def plan(args) -> list[tuple[str, str]]:
 
 
 def run(args) -> list[dict]:
+    f = args.out / "summary.json"
+    previous = json.loads(f.read_text())["rows"] if f.is_file() else []
     rows = []
     for spec, model in plan(args):
-        rows.append(run_one(spec, model, args))
+        rows.append(run_one(spec, model, args, previous))
         r = rows[-1]
         print(f"[{spec} {model}] solved {r['solved']}/{r['seeds']}, episodes to solve "
               f"{r['episodes_to_solve_mean']}, deployed mean (s) {r['transfer']['mean_s']}"

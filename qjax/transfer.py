@@ -543,6 +543,14 @@ class TransferResult:
         }
 
 
+def noise_record(noise: NoiseProfile | None, noise_info: dict | None = None) -> dict:
+    """The deployment noise as :class:`TransferResult` records it: the profile's fields
+    (``{"ideal": True}`` without one) and ``noise_info`` (its preset name, qubits)."""
+    info = dict(noise.to_dict()) if noise is not None else {"ideal": True}
+    info.update(noise_info or {})
+    return info
+
+
 def run_transfer(key: jax.Array, agents: AgentBatch, *,
                  inference_frequencies_hz: Sequence[float] = PAPER_FREQUENCIES_HZ,
                  shots: Sequence[int] = PAPER_SHOTS, episodes: int = 10,
@@ -600,9 +608,7 @@ def run_transfer(key: jax.Array, agents: AgentBatch, *,
                             wall_s=walls[frequency_label(f)])
     if bar is not None:
         bar.close()
-    info = dict(noise.to_dict()) if noise is not None else {"ideal": True}
-    info.update(noise_info or {})
     return TransferResult(durations_s=out, train_frequency_hz=agents.train_frequency_hz,
                           inference_frequencies_hz=f_inf, shots=shots, mitigate_modes=modes,
                           seeds=agents.seeds, episode_seconds=float(episode_seconds),
-                          noise=info, wall_time_s=walls)
+                          noise=noise_record(noise, noise_info), wall_time_s=walls)

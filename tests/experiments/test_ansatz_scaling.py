@@ -136,3 +136,26 @@ def test_tuning_table_reads_finished_and_stopped_sweeps(tmp_path):
             "400 of 1500 (leader, undecided) |") in md
     assert "| paper |" not in md  # no sweep on disk: no row
     assert ansatz_scaling.tuning_markdown(ansatz_scaling.tuning_rows(tmp_path, ["paper"])) == ""
+
+
+def test_a_finished_rows_deployment_is_read_back_not_rerun(tmp_path, monkeypatch):
+    import qjax.transfer
+
+    argv = ["--seeds", "2", "--episodes", "2", "--ansatze", "paper", "--models", "hybrid_exact",
+            "--transfer-episodes", "1", "--transfer-shots", "128", "--transfer-frequencies", "50",
+            "--no-progress", "--out", str(tmp_path)]
+    ansatz_scaling.main(argv)
+    first = json.loads((tmp_path / "summary.json").read_text())["rows"]
+    calls = []
+    real = qjax.transfer.run_transfer
+    monkeypatch.setattr(qjax.transfer, "run_transfer",
+                        lambda *a, **k: calls.append(k["shots"]) or real(*a, **k))
+    ansatz_scaling.main(argv)
+    again = json.loads((tmp_path / "summary.json").read_text())["rows"]
+    assert calls == []
+    assert again[0]["transfer"] == first[0]["transfer"] and not again[0]["trained_now"]
+    # other deployment settings: deployed again
+    ansatz_scaling.main([a if a != "128" else "256" for a in argv])
+    assert calls == [[256]]
+    assert json.loads((tmp_path / "summary.json").read_text())["rows"][0]["transfer"]["shots"] \
+        == [256]
