@@ -608,21 +608,59 @@ def _put(state, sub, pos, mask):
     return jax.tree.map(put, state, sub)
 
 
-def _save(out_dir, state, record: _Record, saved, configs, seeds, final: bool):
-    """Agent checkpoints of the newly solved (all unsaved ones at the end), then the chunk
-    checkpoint; returns the updated ``saved`` mask."""
-    from qjax.agents import checkpoint as ckpt
+class _Saver:
+    """A run's checkpoints, written on one background thread while the next chunk runs.
 
-    solved_ep = np.asarray(state.solved_episode)
-    to_save = ((solved_ep >= 0) | final) & ~saved
-    for i in np.flatnonzero(to_save):
-        ckpt.save_checkpoint(out_dir, seed=seeds[i], config=configs[i],
-                             actor_params=_index(state.actor_params, i),
-                             critic_params=_index(state.critic_params, i),
-                             solved_episode=int(solved_ep[i]))
-    saved = saved | to_save
-    ckpt.save_chunk(out_dir, state, record.returns, saved)
-    return saved
+    :meth:`save` queues the agent checkpoints of the newly solved (all unsaved ones at the
+    end) and then the chunk checkpoint, and returns the updated ``saved`` mask at once; a
+    queued save first waits for the one before it (so they land in order, each chunk's
+    agents before the chunk that marks them saved) and an error of one is raised by the
+    next :meth:`save` or by :meth:`wait`. A run interrupted or crashed while a save is in
+    flight resumes from the chunk before it.
+    """
+
+    def __init__(self, out_dir, configs, seeds):
+        self.out_dir, self.configs, self.seeds = out_dir, configs, seeds
+        self._pending = None
+        self._pool = None
+
+    def save(self, state, record: _Record, saved, final: bool) -> np.ndarray:
+        import concurrent.futures
+
+        solved_ep = np.asarray(state.solved_episode)
+        to_save = ((solved_ep >= 0) | final) & ~saved
+        saved = saved | to_save
+        self.wait()
+        if self._pool is None:
+            self._pool = concurrent.futures.ThreadPoolExecutor(1, "qjax-checkpoint")
+        # the state's arrays are immutable; the record's returns are written in place
+        self._pending = self._pool.submit(self._write, state, np.array(record.returns),
+                                          solved_ep, np.flatnonzero(to_save), saved)
+        return saved
+
+    def _write(self, state, returns, solved_ep, new, saved):
+        from qjax.agents import checkpoint as ckpt
+
+        for i in new:
+            ckpt.save_checkpoint(self.out_dir, seed=self.seeds[i], config=self.configs[i],
+                                 actor_params=_index(state.actor_params, i),
+                                 critic_params=_index(state.critic_params, i),
+                                 solved_episode=int(solved_ep[i]))
+        ckpt.save_chunk(self.out_dir, state, returns, saved)
+
+    def wait(self) -> None:
+        """Block until the queued save (if any) is on disk; raise its error."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def close(self) -> None:
+        try:
+            self.wait()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+                self._pool = None
 
 
 def _start(configs, seeds, out_dir, resume: bool):
@@ -674,28 +712,32 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
     bar = _Progress(progress, n_episodes, done, n, desc or configs[0].model)
     members, size = np.arange(n), n  # the chunk's distinct agents; its padded batch size
     chunk_s = 0.0
-    while done < n_episodes and not solved.all():
-        m = min(chunk_episodes, n_episodes - done)
-        active = np.flatnonzero(~solved)
-        if compact and len(active) <= size // 2:
-            # drop solved agents: a smaller batch (recompiles once per halving)
-            size, members = _bucket(len(active), size), active
-        t_chunk = time.perf_counter()
-        state, metrics, rows = _run_chunk(trainer.threaded_chunk(m, threads), state,
-                                          members, size, n)
-        record.add(rows, done, m, metrics, len(rows))  # (waits for the chunk)
-        chunk_s += time.perf_counter() - t_chunk
-        done += m
-        solved_ep = np.asarray(state.solved_episode)
-        solved = solved_ep >= 0
-        record.drop_after_solve(solved_ep)
-        if out_dir is not None:
-            saved = _save(out_dir, state, record, saved, configs, seeds,
-                          final=done >= n_episodes or solved.all())
-        bar.update(done, m, int(solved.sum()))
-        if stop is not None and stop.is_set() and done < n_episodes and not solved.all():
-            bar.close()
-            raise TrainingStopped(f"stopped at episode {done}")
+    saver = _Saver(out_dir, configs, seeds) if out_dir is not None else None
+    try:
+        while done < n_episodes and not solved.all():
+            m = min(chunk_episodes, n_episodes - done)
+            active = np.flatnonzero(~solved)
+            if compact and len(active) <= size // 2:
+                # drop solved agents: a smaller batch (recompiles once per halving)
+                size, members = _bucket(len(active), size), active
+            t_chunk = time.perf_counter()
+            state, metrics, rows = _run_chunk(trainer.threaded_chunk(m, threads), state,
+                                              members, size, n)
+            record.add(rows, done, m, metrics, len(rows))  # (waits for the chunk)
+            chunk_s += time.perf_counter() - t_chunk
+            done += m
+            solved_ep = np.asarray(state.solved_episode)
+            solved = solved_ep >= 0
+            record.drop_after_solve(solved_ep)
+            if saver is not None:
+                saved = saver.save(state, record, saved, final=done >= n_episodes or solved.all())
+            bar.update(done, m, int(solved.sum()))
+            if stop is not None and stop.is_set() and done < n_episodes and not solved.all():
+                bar.close()
+                raise TrainingStopped(f"stopped at episode {done}")
+    finally:
+        if saver is not None:  # (on an error too: the queued save lands first)
+            saver.close()
     bar.close()
     jax.block_until_ready(state)
     return EnsembleResult(
