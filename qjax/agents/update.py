@@ -32,8 +32,8 @@ from qjax.agents.losses import weighted_actor_loss, weighted_critic_loss, weight
 from qjax.agents.state import BlockLayout, EpisodeMetrics, TrainState
 from qjax.quantum.prx import wrap_angle
 
-__all__ = ["ActorBatch", "Grads", "UpdateOptions", "block_grad_sum", "make_update",
-           "packed_block_grads", "update_options"]
+__all__ = ["PAIRS_PER_ROUND", "ActorBatch", "Grads", "UpdateOptions", "block_grad_sum",
+           "make_update", "packed_block_grads", "update_options"]
 
 
 class ActorBatch(NamedTuple):
@@ -86,17 +86,25 @@ def block_grad_sum(loss_fn, params, active, xs, aux_zeros):
     return loss, grads, aux
 
 
+#: (agent, block) pairs per round of :func:`packed_block_grads`, whatever the batch size
+#: (the default ensemble's 50 agents: one block of the whole batch per round).
+PAIRS_PER_ROUND = 50
+
+
 def packed_block_grads(loss_fn, params, own_blocks, xs, aux_zeros):
     """Per-agent ``Σ_b ∇ loss_fn(params_i, xs_i[b])`` over each agent's first
     ``own_blocks[i]`` blocks only, packed across the batch.
 
     The batch's ``Σ_i own_blocks[i]`` (agent, block) pairs are laid out agent-major and
-    computed ``n`` at a time (``n`` = batch size: the same shapes as one block of the whole
-    batch), each with its own agent's gathered parameters, so an agent with a short episode
-    costs only its own blocks and nobody computes the batch's longest episode. Every pair's
-    loss, gradient and auxiliary output lands in its own ``(agent, block)`` slot; the slots
-    are then summed over blocks in block order, so an agent's sums do not depend on which
-    other agents share the batch. Slots not computed hold zeros (``aux_zeros``).
+    computed :data:`PAIRS_PER_ROUND` at a time, each with its own agent's gathered
+    parameters, so an agent with a short episode costs only its own blocks and nobody
+    computes the batch's longest episode. Every pair's loss, gradient and auxiliary output
+    lands in its own ``(agent, block)`` slot; the slots are then summed over blocks in block
+    order, so an agent's sums do not depend on which other agents share the batch. The
+    round's width is fixed, not the batch size, because XLA's CPU code rounds a pair's
+    reductions differently at different widths: a fixed width keeps an agent's update the
+    same bit for bit in a batch of any size (a compacted batch, a split run, a grid). Slots
+    not computed hold zeros (``aux_zeros``).
 
     Args:
         loss_fn: ``(params, x) -> (loss, aux)`` for one block of one agent.
@@ -122,8 +130,10 @@ def packed_block_grads(loss_fn, params, own_blocks, xs, aux_zeros):
             jax.tree.map(functools.partial(slots, 0), aux_zeros))
     value_and_grad = jax.vmap(jax.value_and_grad(loss_fn, has_aux=True))
 
+    width = PAIRS_PER_ROUND
+
     def round_(r, bufs):
-        pos = r * n + jnp.arange(n)
+        pos = r * width + jnp.arange(width)
         agent = jnp.minimum(jnp.searchsorted(ends, pos, side="right"), n - 1)
         blk = jnp.clip(pos - starts[agent], 0, n_blocks - 1)
         (loss, aux), grads = value_and_grad(jax.tree.map(lambda p: p[agent], params),
@@ -132,7 +142,7 @@ def packed_block_grads(loss_fn, params, own_blocks, xs, aux_zeros):
         return jax.tree.map(lambda b, v: b.at[dest, blk].set(v, mode="drop"), bufs,
                             (loss, grads, aux))
 
-    loss, grads, aux = lax.fori_loop(0, (total + n - 1) // n, round_, bufs)
+    loss, grads, aux = lax.fori_loop(0, (total + width - 1) // width, round_, bufs)
 
     def block_sum(x):  # in block order: ((0 + x_0) + x_1) + ...
         acc = jnp.zeros_like(x[:, 0])

@@ -16,7 +16,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from qjax.env import encode_beta, reduced_state
+from qjax.env import encode_beta, features, reduced_state
 from qjax.models.ansatz import Ansatz, make_ansatz
 from qjax.models.pqc import PQCConfig
 from qjax.quantum import estimate_from_prob_one, observed_shot_expval, pqc_expval, prob_one
@@ -60,7 +60,28 @@ class TorchDense(nn.Module):
         fan_in = x.shape[-1]
         kernel = self.param("kernel", _torch_uniform(fan_in), (fan_in, self.features))
         bias = self.param("bias", _torch_uniform(fan_in), (self.features,))
-        return jnp.dot(x, kernel) + bias
+        return add_bias(jnp.dot(x, kernel), bias)
+
+
+@jax.custom_vjp
+def add_bias(y: jax.Array, bias: jax.Array) -> jax.Array:
+    """``y + bias`` (``bias`` broadcast over ``y``'s leading axes), whose gradient for
+    ``bias`` sums the leading axes row by row in order (:func:`ordered_sum`) instead of by
+    XLA's reduction, whose rounding depends on the shapes around it (under ``vmap``, the
+    batch size): a network's gradients are then the same bit for bit in a batch of any
+    size."""
+    return y + bias
+
+
+def _add_bias_fwd(y, bias):
+    return y + bias, None
+
+
+def _add_bias_bwd(_, g):
+    return g, ordered_sum(g.reshape((-1,) + g.shape[-1:])) if g.ndim > 1 else g
+
+
+add_bias.defvjp(_add_bias_fwd, _add_bias_bwd)
 
 
 class RepeatedDense(nn.Module):
@@ -77,7 +98,17 @@ class RepeatedDense(nn.Module):
     def __call__(self, z: jax.Array) -> jax.Array:
         kernel = self.param("kernel", _torch_uniform(self.repeat), (self.repeat, self.features))
         bias = self.param("bias", _torch_uniform(self.repeat), (self.features,))
-        return jnp.asarray(z)[..., None] * jnp.sum(kernel, axis=0) + bias
+        return add_bias(jnp.asarray(z)[..., None] * ordered_sum(kernel), bias)
+
+
+def ordered_sum(x: jax.Array) -> jax.Array:
+    """``x.sum(0)`` added row by row in order, ``((x_0 + x_1) + x_2) + ...``: elementwise
+    adds, which XLA's CPU code rounds the same in a batch of any size (its reductions do
+    not: their loops depend on the shapes around them)."""
+    acc = x[0]
+    for row in range(1, x.shape[0]):
+        acc = acc + x[row]
+    return acc
 
 
 def _theta_init(key, shape=(), dtype=jnp.float32):
@@ -217,7 +248,7 @@ class ObservableDense(nn.Module):
         fan_in = n * self.repeat
         kernel = self.param("kernel", _torch_uniform(fan_in), (self.repeat, n, self.features))
         bias = self.param("bias", _torch_uniform(fan_in), (self.features,))
-        return jnp.dot(z, jnp.sum(kernel, axis=0)) + bias
+        return add_bias(jnp.dot(z, ordered_sum(kernel)), bias)
 
 
 class _CircuitBase(nn.Module):
@@ -246,7 +277,7 @@ class _CircuitBase(nn.Module):
     def _inputs(self, obs):
         s = reduced_state(obs)[..., list(self.ansatz.features)]
         if self.ansatz.feature_map == "arctan":
-            return jnp.arctan(s)
+            return features.arctan(s)
         return s * self.input_scaling
 
     def _read(self, z):

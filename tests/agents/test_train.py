@@ -86,30 +86,26 @@ def test_reproducible_and_batch_independent(tiny_run):
     assert not np.array_equal(tiny_run.returns[0, :5], tiny_run.returns[1, :5])
 
 
-def test_compaction_does_not_change_results():
+@pytest.mark.parametrize("model,ansatz", [("hybrid_exact", "paper"), ("hybrid_ps", "paper"),
+                                          ("hybrid_exact", "skolik:2")])
+def test_compaction_does_not_change_results(model, ansatz):
     """Continuing on a shrinking batch of only the unsolved agents (several halvings,
-    agents solving between them) gives every agent its own uncompacted result: the same
-    episodes and solve episodes, parameters equal up to float rounding (XLA vectorises a
-    batch of 16 and one of 4 differently, a few ulp)."""
+    agents solving between them) gives every agent its own uncompacted result, bit for
+    bit: episodes, solve episodes and parameters."""
     seeds = list(range(32, 48))  # (a set where solve episodes are varied: a precondition)
-    cfg = TINY.replace(episode_seconds=0.3)  # 15 steps: most agents solve, at many times
+    cfg = TINY.replace(episode_seconds=0.3, model=model, ansatz=ansatz)  # 15 steps
     full = train(cfg, seeds, progress=False, chunk_episodes=2, compact=False)
     small = train(cfg, seeds, progress=False, chunk_episodes=2, compact=True)
     se = full.solved_episode
-    assert (se >= 0).sum() >= 12 and len(set(se[se >= 0].tolist())) >= 6, se
+    assert (se >= 0).sum() >= 8 and len(set(se[se >= 0].tolist())) >= 4, se  # compacts
     np.testing.assert_array_equal(small.returns, full.returns)
     np.testing.assert_array_equal(small.solved_episode, full.solved_episode)
-    for a, b in zip(jax.tree.leaves((small.actor_params, small.critic_params)),
-                    jax.tree.leaves((full.actor_params, full.critic_params))):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
-    # agents frozen before any compaction are bit-identical
-    early = np.flatnonzero((se >= 0) & (se <= 4))
-    assert len(early) >= 3
-    for a, b in zip(jax.tree.leaves(small.actor_params), jax.tree.leaves(full.actor_params)):
-        np.testing.assert_array_equal(np.asarray(a)[early], np.asarray(b)[early])
+    assert _trees_equal((small.actor_params, small.critic_params),
+                        (full.actor_params, full.critic_params))
     # distinct seeds end with distinct parameters
-    thetas = np.asarray(small.actor_params["params"]["theta"])
-    assert len(set(thetas.tolist())) == len(seeds)
+    rows = np.concatenate([np.asarray(x).reshape(len(seeds), -1)
+                           for x in jax.tree.leaves(small.actor_params)], axis=1)
+    assert len({r.tobytes() for r in rows}) == len(seeds)
 
 
 def test_sharded_state_trains_the_same(tiny_run):
@@ -594,3 +590,17 @@ def test_compilation_cache_dir(monkeypatch, tmp_path):
     train(TINY.replace(episodes=1), [0], progress=False)
     assert enable_compilation_cache() == jax.config.jax_compilation_cache_dir
     assert jax.config.jax_compilation_cache_dir
+
+
+@pytest.mark.parametrize("model", ["classical", "hybrid_exact"])
+def test_an_agents_training_does_not_depend_on_its_batch(model):
+    """The same seeds in batches of different sizes (the first of a 50-agent batch, the
+    same seeds as a 25-agent batch: a split run, a compacted batch, a grid) train to the
+    same parameters bit for bit."""
+    cfg = TrainConfig(model=model, episode_seconds=1.0, episodes=2)
+    big = train(cfg, list(range(50)), progress=False, chunk_episodes=2)
+    small = train(cfg, list(range(25)), progress=False, chunk_episodes=2)
+    np.testing.assert_array_equal(small.returns, big.returns[:25])
+    assert _trees_equal((small.actor_params, small.critic_params),
+                        jax.tree.map(lambda x: np.asarray(x)[:25],
+                                     (big.actor_params, big.critic_params)))
