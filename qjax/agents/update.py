@@ -86,9 +86,11 @@ def block_grad_sum(loss_fn, params, active, xs, aux_zeros):
     return loss, grads, aux
 
 
-#: (agent, block) pairs per round of :func:`packed_block_grads`, whatever the batch size
-#: (the default ensemble's 50 agents: one block of the whole batch per round).
-PAIRS_PER_ROUND = 50
+#: (agent, block) pairs per round of :func:`packed_block_grads`, whatever the batch size:
+#: the study's hybrid_ps training took 26.6 s with 16, 28.7 s with 8 and 33.8 s with 50
+#: (a round's unused pairs cost as much as used ones, and the last agents' episodes are
+#: short).
+PAIRS_PER_ROUND = 16
 
 
 def packed_block_grads(loss_fn, params, own_blocks, xs, aux_zeros):
