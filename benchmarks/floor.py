@@ -226,8 +226,8 @@ def split_study(args, seeds: list[int], one_batch: dict) -> dict:
     """Each model again as ``--split`` batches of consecutive seeds trained at once
     (:func:`qjax.parallel.train_split`), one model after another: its wall time, and its
     episodes-to-solve distribution (unsolved seeds at the cap) against the one-batch run's
-    (a permutation test of the means; the per-seed numbers differ, the float rounding
-    depending on the batch)."""
+    (a permutation test of the means) and how many seeds' returns equal the one batch's bit
+    for bit (all of them: an agent's training does not depend on its batch)."""
     fresh_programs()
     from qjax.parallel import train_split
 
@@ -535,7 +535,7 @@ def markdown_table(payload: dict) -> str:
     if "split" in payload:
         sp = payload["split"]
         rows.append(f"\nEach model as {sp['parts']} concurrent batches of its seeds "
-                    "(`--split`; not bit for bit one batch: the rounding depends on the batch), "
+                    "(`--split`), "
                     f"one model after another: study **{sp['wall_s']:.0f} s**.\n\n"
                     "| model | wall s | solved | mean episodes-to-solve (unsolved at the cap) "
                     "| one batch | permutation p | seeds bit-identical |\n"

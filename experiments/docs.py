@@ -101,7 +101,27 @@ def ensemble_blocks(run_dir: Path, figures_dir: Path) -> dict[str, str]:
     dest.mkdir(parents=True, exist_ok=True)
     for name in ("learning_curves.png", "episodes_to_solve.png"):
         shutil.copyfile(run_dir / name, dest / name)
-    return {"ensemble/summary": (run_dir / "summary.md").read_text()}
+    return {"ensemble/summary": (run_dir / "summary.md").read_text(),
+            "ensemble/detail": ensemble_detail(json.loads((run_dir / "results.json").read_text()))}
+
+
+def ensemble_detail(results: dict) -> str:
+    """Per model of an ensemble run's ``results.json``: median and quartiles of the solved
+    seeds' episodes to solve, the mean with unsolved seeds at the cap, the unsolved seeds
+    and the episodes the batch ran."""
+    out = [("| model | median | quartiles | mean with unsolved at the cap | unsolved seeds | "
+            "episodes the batch ran |"), "|---|---|---|---|---|---|"]
+    for m, r in results["models"].items():
+        se = np.asarray(r["solved_episode"])
+        seeds = np.asarray(results["seeds"])
+        s, cap = se[se > 0], r["config"]["episodes"]
+        q = (f"{np.percentile(s, 25):g}–{np.percentile(s, 75):g}" if s.size else "—")
+        unsolved = ", ".join(str(int(k)) for k in seeds[se < 0]) or "none"
+        out.append(f"| {m} | {np.median(s):g} | {q} | {np.where(se > 0, se, cap).mean():.1f} | "
+                   f"{unsolved} | {r['summary']['episodes_run']} |" if s.size else
+                   f"| {m} | — | — | {float(cap):.1f} | {unsolved} | "
+                   f"{r['summary']['episodes_run']} |")
+    return "\n".join(out) + "\n"
 
 
 def ansatz_scaling_blocks(run_dir: Path, figures_dir: Path) -> dict[str, str]:

@@ -9,9 +9,8 @@ models at once on ``--jobs`` threads (default: the CPU cores; the results do not
 it, :func:`qjax.parallel.train_concurrently`). ``--split N`` trains each model as N batches
 of consecutive seeds instead, the parts at once on ``--jobs`` threads
 (:func:`qjax.parallel.split_jobs`): faster
-on several cores, and each seed's result then depends on the seeds that share its batch
-(the same distribution over seeds, not the same numbers; checkpoints in
-``<model>/part_<k>/``). Writes
+on several cores, the same numbers bit for bit (an agent's training does not depend on the
+agents that share its batch; checkpoints in ``<model>/part_<k>/``). Writes
 into ``--out`` (default ``runs/ensemble``): ``results.json`` (configs, per-seed returns and
 solve episodes, summary, the paper's numbers, the tuning record), ``returns_<model>.csv``,
 ``solve_episodes.csv``, ``summary.md`` / ``summary.csv`` (mean ± std episodes-to-solve and
@@ -265,9 +264,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "value)")
     p.add_argument("--split", type=_cli.positive_int("--split"), default=1, metavar="N",
                    help="train each model as N batches of consecutive seeds, all at once on "
-                        "--jobs threads (faster on several cores; each seed's result then "
-                        "depends on its batch: the same distribution, not the same numbers; "
-                        "default 1, one batch per model)")
+                        "--jobs threads (faster on several cores, the same numbers; default 1, "
+                        "one batch per model)")
     p.add_argument("--ansatz", type=_cli.ansatz, default="paper",
                    help="circuit of the hybrid models: paper (default), "
                         f"{', '.join(ANSATZ_NAMES[1:])}, or NAME:N for N qubits "

@@ -285,10 +285,9 @@ def train_distributed(config, seeds: Sequence[int], *, n_local_devices: int | No
     that every process returns the full result, in seed order. No collective runs during
     training. In a single process this is :func:`train_sharded` over the local devices.
 
-    Each process's batch holds only its share of the seeds, so, as with
-    :func:`train_split`, a long run's per-seed results follow the single-process run's
-    distribution but not its every bit (an agent's rounding depends on which agents share
-    its batch); short runs agree exactly (``tests/test_parallel.py``).
+    Each process's batch holds only its share of the seeds; as with :func:`train_split`,
+    the per-seed results are the single-process run's, bit for bit (an agent's training
+    does not depend on which agents share its batch; ``tests/test_parallel.py``).
 
     Returns:
         ``qjax.agents.EnsembleResult`` (``state`` is None; ``episodes_run`` is the maximum
@@ -404,13 +403,10 @@ def train_split(config, seeds: Sequence[int], *, parts: int, workers: int | None
     """Train ``seeds`` as ``parts`` separate batches of consecutive seeds, at once
     (:func:`train_concurrently`), and join the results in seed order.
 
-    Faster than one batch where one batch's episode loop keeps a single core busy, but
-    *not* bit for bit the one-batch run: an agent's float rounding depends on which agents
-    share its batch (XLA compiles other kernels for other batch shapes and episode
-    lengths), and an RL run amplifies the last bit into a different learning curve
-    (measured: trained as a batch of 25, 17 of the first 25 classical seeds of the default
-    study leave the 50-agent run's returns by episode 200). The distribution of results over seeds is the same
-    (``python -m benchmarks.floor --split`` compares them); the split is part of the run:
+    Faster than one batch where one batch's episode loop keeps a single core busy, and
+    bit for bit the one-batch run: an agent's training does not depend on which agents
+    share its batch (``tests/agents/test_train.py``; ``python -m benchmarks.floor --split``
+    compares the full study); the split is part of the run:
     with ``out_dir`` each part has its own run directory ``out_dir/part_<k>`` recording
     its seeds, and a resumed run must use the same ``parts``.
 
