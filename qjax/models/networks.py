@@ -105,10 +105,16 @@ def ordered_sum(x: jax.Array) -> jax.Array:
     """``x.sum(0)`` added row by row in order, ``((x_0 + x_1) + x_2) + ...``: elementwise
     adds, which XLA's CPU code rounds the same in a batch of any size (its reductions do
     not: their loops depend on the shapes around them)."""
+    if x.shape[0] > _UNROLLED_ROWS:  # (a long unrolled chain would swell the program)
+        return jax.lax.scan(lambda acc, row: (acc + row, None), x[0], x[1:])[0]
     acc = x[0]
     for row in range(1, x.shape[0]):
         acc = acc + x[row]
     return acc
+
+
+#: Rows :func:`ordered_sum` adds unrolled (more: the same order in a ``lax.scan``).
+_UNROLLED_ROWS = 64
 
 
 def _theta_init(key, shape=(), dtype=jnp.float32):
