@@ -479,10 +479,9 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             ``jax.device_put`` onto it (every leaf has the seed axis leading). Disables
             ``compact`` (the batch keeps its size).
         compact: once at most half the batch is unsolved, continue on a batch of only the
-            unsolved agents (halving; one recompile per halving). Every agent's computation
-            is independent of the others': the same episodes and solve episodes, parameters
-            equal up to float rounding (XLA vectorises batches of different sizes
-            differently, a few ulp; agents solved before the first halving bit for bit).
+            unsolved agents (halving; one recompile per halving). An agent's training does
+            not depend on its batch or the batch's size: the same episodes, solve episodes
+            and parameters bit for bit.
         desc: label of the progress bar (default: the model name).
         stop: optional ``threading.Event``; once it is set, training raises
             :class:`TrainingStopped` after the current chunk (and its checkpoint): how a
