@@ -205,3 +205,22 @@ def _fill_benchmark_block(tmp_path, capsys, flag, name, payload, doc):
     assert docs.main([flag, str(js), "--docs", str(docs_dir)]) == 2
     assert f"not the JSON of a full benchmarks.{name} run" in capsys.readouterr().err
     return text
+
+
+def test_ensemble_detail_against_numpy():
+    """The generated per-model detail table of an ensemble run: median and quartiles of the
+    solved seeds, the mean with unsolved seeds at the cap, the unsolved seeds by name."""
+    from experiments.docs import ensemble_detail
+
+    se = [120, -1, 300, 80, -1, 210]
+    results = {"seeds": [10, 11, 12, 13, 14, 15], "models": {
+        "hybrid_exact": {"solved_episode": se, "config": {"episodes": 1500},
+                         "summary": {"episodes_run": 1500}},
+        "classical": {"solved_episode": [-1] * 6, "config": {"episodes": 1500},
+                      "summary": {"episodes_run": 1500}}}}
+    rows = ensemble_detail(results).strip().splitlines()
+    solved = np.array([120, 300, 80, 210])
+    capped = np.mean([120, 1500, 300, 80, 1500, 210])
+    assert rows[2] == (f"| hybrid_exact | {np.median(solved):g} | {np.percentile(solved, 25):g}–"
+                       f"{np.percentile(solved, 75):g} | {capped:.1f} | 11, 14 | 1500 |")
+    assert rows[3] == "| classical | — | — | 1500.0 | 10, 11, 12, 13, 14, 15 | 1500 |"
