@@ -111,16 +111,15 @@ def ensemble_detail(results: dict) -> str:
     and the episodes the batch ran."""
     out = [("| model | median | quartiles | mean with unsolved at the cap | unsolved seeds | "
             "episodes the batch ran |"), "|---|---|---|---|---|---|"]
+    seeds = np.asarray(results["seeds"])
     for m, r in results["models"].items():
         se = np.asarray(r["solved_episode"])
-        seeds = np.asarray(results["seeds"])
         s, cap = se[se > 0], r["config"]["episodes"]
-        q = (f"{np.percentile(s, 25):g}–{np.percentile(s, 75):g}" if s.size else "—")
+        median, q = ((f"{np.median(s):g}", f"{np.percentile(s, 25):g}–{np.percentile(s, 75):g}")
+                     if s.size else ("—", "—"))
         unsolved = ", ".join(str(int(k)) for k in seeds[se < 0]) or "none"
-        out.append(f"| {m} | {np.median(s):g} | {q} | {np.where(se > 0, se, cap).mean():.1f} | "
-                   f"{unsolved} | {r['summary']['episodes_run']} |" if s.size else
-                   f"| {m} | — | — | {float(cap):.1f} | {unsolved} | "
-                   f"{r['summary']['episodes_run']} |")
+        out.append(f"| {m} | {median} | {q} | {np.where(se > 0, se, cap).mean():.1f} | "
+                   f"{unsolved} | {r['summary']['episodes_run']} |")
     return "\n".join(out) + "\n"
 
 

@@ -374,7 +374,7 @@ def write_outputs(out: Path, results: dict, configs: dict, wall: dict, seeds,
     summary = {m: r.summary() for m, r in results.items()}
     payload = {
         "seeds": list(map(int, seeds)),
-        # batches per model (--split): per-seed results depend on it
+        # batches per model (--split; the checkpoints' layout, not the results)
         "split": int(split),
         "models": {m: {"config": configs[m].to_dict(), "summary": summary[m],
                        "solved_episode": results[m].solved_episode.tolist(),
@@ -420,7 +420,7 @@ def write_outputs(out: Path, results: dict, configs: dict, wall: dict, seeds,
     table = header + "\n".join(lines) + "\n"
     if split > 1:
         table += (f"\nEach model trained as {split} batches of consecutive seeds (--split "
-                  f"{split}): per seed, other numbers than one batch's.\n")
+                  f"{split}): the same numbers as one batch.\n")
     (out / "summary.md").write_text(table)
     with open(out / "summary.csv", "w", newline="") as f:
         w = csv.writer(f)

@@ -101,6 +101,10 @@ class RepeatedDense(nn.Module):
         return add_bias(jnp.asarray(z)[..., None] * ordered_sum(kernel), bias)
 
 
+#: Rows :func:`ordered_sum` adds unrolled (more: the same order in a ``lax.scan``).
+_UNROLLED_ROWS = 64
+
+
 def ordered_sum(x: jax.Array) -> jax.Array:
     """``x.sum(0)`` added row by row in order, ``((x_0 + x_1) + x_2) + ...``: elementwise
     adds, which XLA's CPU code rounds the same in a batch of any size (its reductions do
@@ -112,9 +116,6 @@ def ordered_sum(x: jax.Array) -> jax.Array:
         acc = acc + x[row]
     return acc
 
-
-#: Rows :func:`ordered_sum` adds unrolled (more: the same order in a ``lax.scan``).
-_UNROLLED_ROWS = 64
 
 
 def _theta_init(key, shape=(), dtype=jnp.float32):
