@@ -274,24 +274,24 @@ def _same(a, b) -> bool:
 
 
 def concurrent_study(args, seeds: list[int], alone: dict) -> dict:
-    """The study again with its models trained at once
-    (:func:`qjax.parallel.train_concurrently`, the longest first as the ensemble CLI runs
-    them; compiled programs come from the persistent cache the first pass filled): wall
-    time, each model's own wall, and whether every result equals the one-at-a-time run's."""
+    """The study again the ensemble CLI's way: every model's batches at once
+    (:func:`experiments.ensemble.train_at_once` with the CLI's default batches per model,
+    :func:`experiments.ensemble.default_split`; compiled programs come from the persistent
+    cache the first pass filled): wall time, each model's own wall, and whether every
+    result equals the one-at-a-time run's."""
     fresh_programs()
-    from experiments.ensemble import LONGEST_FIRST
-    from qjax.parallel import default_workers, train_concurrently
+    from experiments.ensemble import default_split, train_at_once
+    from qjax.parallel import default_workers
 
-    order = sorted(alone, key=LONGEST_FIRST.index)
-    jobs = [{"config": study_config(m, args.episodes), "seeds": seeds, "progress": False,
-             "chunk_episodes": args.chunk} for m in order]
+    split = default_split(alone, len(seeds))
     workers = args.jobs or default_workers()
     t0 = time.perf_counter()
-    got = dict(zip(order, train_concurrently(jobs, workers=workers)))
+    got = train_at_once({m: study_config(m, args.episodes) for m in alone}, seeds, split,
+                        workers=workers, progress=False, chunk_episodes=args.chunk)
     wall = time.perf_counter() - t0
-    return {"workers": workers, "wall_s": wall,
-            "per_model_wall_s": {m: round(got[m].wall_time_s, 1) for m in order},
-            "identical": all(_same(got[m], alone[m]) for m in order)}
+    return {"workers": workers, "wall_s": wall, "batches": split,
+            "per_model_wall_s": {m: round(r.wall_time_s, 1) for m, r in got.items()},
+            "identical": all(_same(got[m], alone[m]) for m in alone)}
 
 
 def transfer_study(args, rates: dict, clock: _CompileClock, repeats: int) -> dict:
@@ -527,8 +527,10 @@ def markdown_table(payload: dict) -> str:
                     f"equal bit for bit: {'yes' if t['identical'] else 'NO'}.")
     if "concurrent" in payload:
         c = payload["concurrent"]
+        several = ", ".join(f"{m} as {n}" for m, n in c.get("batches", {}).items() if n > 1)
         rows.append(f"\nStudy with the models trained at once on {c['workers']} threads (the "
-                    f"ensemble CLI's way): **{c['wall_s']:.0f} s** (per model "
+                    "ensemble CLI's way" + (f", {several} batches" if several else "")
+                    + f"): **{c['wall_s']:.0f} s** (per model "
                     + ", ".join(f"{m} {w:.0f} s" for m, w in c["per_model_wall_s"].items())
                     + "); every result equal to the one-at-a-time runs bit for bit: "
                     f"{'yes' if c['identical'] else 'NO'}.")

@@ -4,13 +4,15 @@
     python -m experiments.ensemble --seeds 5 --models hybrid_exact --episodes 300
     python -m experiments.ensemble --tune                # the hyperparameter procedure
 
-Each model's seeds train as one vmapped, jitted batch (:func:`qjax.agents.train`), the
-models at once on ``--jobs`` threads (default: the CPU cores; the results do not depend on
-it, :func:`qjax.parallel.train_concurrently`). ``--split N`` trains each model as N batches
-of consecutive seeds instead, the parts at once on ``--jobs`` threads
-(:func:`qjax.parallel.split_jobs`): faster
-on several cores, the same numbers bit for bit (an agent's training does not depend on the
-agents that share its batch; checkpoints in ``<model>/part_<k>/``). Writes
+Each model's seeds train as vmapped, jitted batches of consecutive seeds
+(:func:`qjax.agents.train`, :func:`qjax.parallel.split_jobs`), all at once on ``--jobs``
+threads (default: the CPU cores; :func:`qjax.parallel.train_concurrently`). By default the
+classical model is two batches (its update is compute-bound, so two batches keep two cores
+busy) and each hybrid model one (their steps are overhead-bound: a second batch doubles the
+fixed cost per step); ``--split N`` makes every model N batches. The numbers do not depend
+on either flag, bit for bit (an agent's training does not depend on the agents that share
+its batch); a model trained as several batches keeps its checkpoints in
+``<model>/part_<k>/``. Writes
 into ``--out`` (default ``runs/ensemble``): ``results.json`` (configs, per-seed returns and
 solve episodes, summary, the paper's numbers, the tuning record), ``returns_<model>.csv``,
 ``solve_episodes.csv``, ``summary.md`` / ``summary.csv`` (mean ± std episodes-to-solve and
@@ -262,10 +264,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="models (with --split: parts) trained at once, each on its own "
                         "thread (default: the CPU cores; results are the same for any "
                         "value)")
-    p.add_argument("--split", type=_cli.positive_int("--split"), default=1, metavar="N",
+    p.add_argument("--split", type=_cli.positive_int("--split"), default=None, metavar="N",
                    help="train each model as N batches of consecutive seeds, all at once on "
-                        "--jobs threads (faster on several cores, the same numbers; default 1, "
-                        "one batch per model)")
+                        "--jobs threads (the same numbers for any N; default: classical 2, "
+                        "the hybrids 1)")
     p.add_argument("--ansatz", type=_cli.ansatz, default="paper",
                    help="circuit of the hybrid models: paper (default), "
                         f"{', '.join(ANSATZ_NAMES[1:])}, or NAME:N for N qubits "
@@ -282,9 +284,10 @@ def parse_args(argv=None) -> argparse.Namespace:
             p.error(f"--tune runs the fixed tuning procedure (seeds {TUNING_SEEDS[0]}-"
                     f"{TUNING_SEEDS[-1]}, {TUNING_EPISODES} episodes, classical and "
                     f"hybrid_exact): it does not take {', '.join(given)}")
-    if args.tune and args.split != 1:
+    if args.tune and args.split is not None:
         p.error("--tune runs the fixed tuning procedure: it does not take --split")
-    if args.split > 1 and (args.shard is not None or args.coordinator):
+    if args.split is not None and args.split > 1 and (args.shard is not None
+                                                      or args.coordinator):
         p.error("--split trains the parts on threads of one process: it does not combine "
                 "with sharding or a multi-process run")
     if args.resume and args.overwrite:
@@ -292,9 +295,23 @@ def parse_args(argv=None) -> argparse.Namespace:
     for k, v in RUN_DEFAULTS.items():
         if getattr(args, k) is None:
             setattr(args, k, v)
-    if args.split > len(args.seeds):
+    if args.split is not None and args.split > len(args.seeds):
         p.error(f"--split {args.split}: more batches than seeds ({len(args.seeds)})")
+    if not args.tune:  # batches per model
+        sharded = args.shard is not None or args.coordinator
+        args.split = ({m: 1 for m in args.models} if sharded and args.split is None else
+                      {m: args.split for m in args.models} if args.split is not None else
+                      default_split(args.models, len(args.seeds)))
     return args
+
+
+#: Batches per model without ``--split`` (consecutive seeds, trained at once).
+DEFAULT_SPLIT = {"classical": 2}
+
+
+def default_split(models, n_seeds: int) -> dict[str, int]:
+    """Batches per model without ``--split``: :data:`DEFAULT_SPLIT`, at most one per seed."""
+    return {m: min(DEFAULT_SPLIT.get(m, 1), n_seeds) for m in models}
 
 
 def make_config(model: str, args: argparse.Namespace, tuned: dict | None = None) -> TrainConfig:
@@ -369,13 +386,13 @@ def _fmt(mean, std) -> str:
 
 
 def write_outputs(out: Path, results: dict, configs: dict, wall: dict, seeds,
-                  split: int = 1) -> str:
+                  split: dict | None = None) -> str:
     out.mkdir(parents=True, exist_ok=True)
     summary = {m: r.summary() for m, r in results.items()}
     payload = {
         "seeds": list(map(int, seeds)),
         # batches per model (--split; the checkpoints' layout, not the results)
-        "split": int(split),
+        "split": {m: int((split or {}).get(m, 1)) for m in results},
         "models": {m: {"config": configs[m].to_dict(), "summary": summary[m],
                        "solved_episode": results[m].solved_episode.tolist(),
                        "returns": [[None if np.isnan(x) else float(x) for x in row]
@@ -418,9 +435,10 @@ def write_outputs(out: Path, results: dict, configs: dict, wall: dict, seeds,
                      sm["n_solved"], sm["n_seeds"], sm["solved_fraction"],
                      sm["mean_episodes_capped"], p["mean"], p["std"], wall[m]])
     table = header + "\n".join(lines) + "\n"
-    if split > 1:
-        table += (f"\nEach model trained as {split} batches of consecutive seeds (--split "
-                  f"{split}): the same numbers as one batch.\n")
+    several = [f"{m} as {n}" for m, n in (split or {}).items() if n > 1]
+    if several:
+        table += (f"\nTrained as batches of consecutive seeds ({', '.join(several)}): the "
+                  "same numbers as one batch.\n")
     (out / "summary.md").write_text(table)
     with open(out / "summary.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -535,7 +553,8 @@ def run_dirs(d: Path, seeds, split: int, *, overwrite: bool = False
     if split > 1 and run_status(d) is not None:
         stale.append(d)
     if stale and not overwrite:
-        trained = (f"--split {len(parts)}" if parts else "one batch (no --split)")
+        trained = (f"{len(parts)} batches (--split {len(parts)})" if parts
+                   else "one batch (--split 1)")
         raise CheckpointError(f"{d} holds a run trained as {trained}: rerun with that, or "
                               "add --overwrite to discard it")
     for p in stale:
@@ -573,7 +592,7 @@ def main(argv=None) -> int:
                      if mesh is not None else args.seeds)
         for m, c in configs.items():
             if jax.process_count() == 1:
-                for d, seeds in run_dirs(args.out / m, dir_seeds, args.split,
+                for d, seeds in run_dirs(args.out / m, dir_seeds, args.split[m],
                                          overwrite=args.overwrite):
                     prepare_run_dir(d, c, seeds, resume=args.resume, overwrite=args.overwrite)
     except (ValueError, CheckpointError) as e:
@@ -588,7 +607,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         stopped = []
         for m in configs:
-            for d, _ in run_dirs(args.out / m, args.seeds, args.split):
+            for d, _ in run_dirs(args.out / m, args.seeds, args.split[m]):
                 status = run_status(d)
                 if status is None or not status.complete:
                     part = f", {d.name}" if d.name.startswith("part_") else ""
@@ -612,6 +631,35 @@ def main(argv=None) -> int:
 LONGEST_FIRST = ("classical", "hybrid_ps", "hybrid_exact")
 
 
+def train_at_once(configs: dict, seeds, split: dict, *, out: Path | None = None,
+                  workers: int | None = None, **train_kwargs) -> dict:
+    """Every model's seeds as ``split[model]`` batches of consecutive seeds, all batches at
+    once on ``workers`` threads (:func:`qjax.parallel.train_concurrently`, the longest model's
+    first; a model's checkpoints in ``out/<model>`` or, several batches, ``out/<model>/part_<k>``):
+    each model's ``EnsembleResult`` (several batches joined, ``wall_time_s`` the longest
+    batch's)."""
+    order = sorted(configs, key=lambda m: LONGEST_FIRST.index(m))
+    jobs = {}
+    for m in order:
+        d = None if out is None else Path(out) / m
+        if split[m] == 1:
+            jobs[m] = [dict(train_kwargs, config=configs[m], seeds=list(seeds), desc=m,
+                            **({} if d is None else {"out_dir": d}))]
+        else:
+            jobs[m] = parallel.split_jobs(configs[m], seeds, parts=split[m], out_dir=d,
+                                          **train_kwargs)
+            for k, j in enumerate(jobs[m]):
+                j["desc"] = f"{m} part_{k}"
+    done = iter(parallel.train_concurrently([j for m in order for j in jobs[m]],
+                                            workers=workers))
+    results = {}
+    for m in order:
+        parts = [next(done) for _ in jobs[m]]
+        results[m] = parts[0] if len(parts) == 1 else parallel.join_parts(
+            parts, wall_time_s=max(r.wall_time_s for r in parts))
+    return results
+
+
 def _train_models(configs: dict, args: argparse.Namespace, mesh) -> tuple[dict, dict]:
     """Train every model's seeds: ``(results, wall seconds)`` per model. One process,
     unsharded: the models run at once on ``--jobs`` threads
@@ -620,24 +668,9 @@ def _train_models(configs: dict, args: argparse.Namespace, mesh) -> tuple[dict, 
           "chunk_episodes": args.chunk}
     results, wall = {}, {}
     if mesh is None and jax.process_count() == 1:
-        order = sorted(configs, key=lambda m: LONGEST_FIRST.index(m))
-        if args.split == 1:
-            jobs = [dict(config=configs[m], seeds=args.seeds, out_dir=args.out / m, desc=m,
-                         **kw) for m in order]
-            for m, r in zip(order, parallel.train_concurrently(jobs, workers=args.jobs)):
-                results[m], wall[m] = r, r.wall_time_s
-        else:  # every model's parts at once, the longest model's first
-            jobs = {m: parallel.split_jobs(configs[m], args.seeds, parts=args.split,
-                                           out_dir=args.out / m, **kw) for m in order}
-            for m in order:
-                for k, j in enumerate(jobs[m]):
-                    j["desc"] = f"{m} part_{k}"
-            done = iter(parallel.train_concurrently([j for m in order for j in jobs[m]],
-                                                    workers=args.jobs))
-            for m in order:
-                parts = [next(done) for _ in jobs[m]]
-                wall[m] = max(r.wall_time_s for r in parts)
-                results[m] = parallel.join_parts(parts, wall_time_s=wall[m])
+        results = train_at_once(configs, args.seeds, args.split, out=args.out,
+                                workers=args.jobs, **kw)
+        wall = {m: r.wall_time_s for m, r in results.items()}
     else:
         for m, c in configs.items():
             t0 = time.perf_counter()

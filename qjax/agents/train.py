@@ -709,7 +709,8 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
     done = int(np.max(np.asarray(state.episode)))
     solved = np.asarray(state.solved_episode) >= 0
     bar = _Progress(progress, n_episodes, done, n, desc or configs[0].model)
-    members, size = np.arange(n), n  # the chunk's distinct agents; its padded batch size
+    # the chunk's distinct agents; its padded batch size (never 1: see MIN_BATCH)
+    members, size = np.arange(n), max(n, MIN_BATCH)
     chunk_s = 0.0
     saver = _Saver(out_dir, configs, seeds) if out_dir is not None else None
     try:
@@ -782,13 +783,20 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     return path
 
 
+#: Smallest batch a chunk runs (fewer agents are padded with copies): XLA compiles a batch
+#: of one agent without its batch axis, and some of its kernels then round differently
+#: (the critic's output bias drifted by 1e-9 in 4 episodes), so an agent trained alone
+#: would not be the same agent in a batch.
+MIN_BATCH = 2
+
+
 def _bucket(k: int, current: int) -> int:
     """Batch size for ``k`` active agents when shrinking from ``current``: halve until it
-    would no longer hold them."""
+    would no longer hold them (at least :data:`MIN_BATCH`)."""
     size = current
-    while size // 2 >= k:
+    while size // 2 >= max(k, MIN_BATCH):
         size //= 2
-    return max(size, k)
+    return max(size, k, MIN_BATCH)
 
 
 def _index(tree, i: int):

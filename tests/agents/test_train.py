@@ -604,3 +604,12 @@ def test_an_agents_training_does_not_depend_on_its_batch(model):
     assert _trees_equal((small.actor_params, small.critic_params),
                         jax.tree.map(lambda x: np.asarray(x)[:25],
                                      (big.actor_params, big.critic_params)))
+    # a seed alone (XLA drops a batch axis of size 1: the trainer pads it to MIN_BATCH;
+    # unpadded, seed 0's classical critic output bias differs in 4 episodes)
+    cfg4 = TrainConfig(model=model, episodes=4, actor_lr=0.002, critic_lr=0.002)
+    pair = train(cfg4, [0, 1], progress=False, chunk_episodes=2)
+    alone = train(cfg4, [0], progress=False, chunk_episodes=2)
+    np.testing.assert_array_equal(alone.returns, pair.returns[:1])
+    assert _trees_equal((alone.actor_params, alone.critic_params),
+                        jax.tree.map(lambda x: np.asarray(x)[:1],
+                                     (pair.actor_params, pair.critic_params)))

@@ -6,6 +6,7 @@ import time
 import pytest
 
 from experiments import ensemble
+from qjax.models import MODEL_NAMES
 
 TINY = ["--seeds", "2", "--models", "hybrid_exact,hybrid_ps", "--episodes", "4",
         "--episode-seconds", "0.1", "--shots", "64", "--chunk", "2", "--no-progress"]
@@ -137,20 +138,38 @@ def test_split_trains_each_part_as_its_own_batch(tiny_out, tmp_path, capsys):
     again = json.loads((out / "results.json").read_text())["models"]["hybrid_exact"]
     assert (again["returns"], again["solved_episode"]) == (res["returns"],
                                                            res["solved_episode"])
-    assert json.loads((out / "results.json").read_text())["split"] == 2
+    assert json.loads((out / "results.json").read_text())["split"] == {"hybrid_exact": 2}
     capsys.readouterr()
     # another layout is refused, naming the one on disk, before any training
     assert ensemble.main(TINY + ["--models", "hybrid_exact", "--out", str(out),
                                  "--resume"]) == 2
-    assert "trained as --split 2" in capsys.readouterr().err
+    assert "trained as 2 batches (--split 2)" in capsys.readouterr().err
     assert ensemble.main(TINY + ["--out", str(tiny_out), "--resume", "--split", "2"]) == 2
-    assert "trained as one batch" in capsys.readouterr().err
+    assert "trained as one batch (--split 1)" in capsys.readouterr().err
     # --overwrite discards the other layout: one batch again, the parts gone
     assert ensemble.main(TINY + ["--models", "hybrid_exact", "--out", str(out),
                                  "--overwrite"]) == 0
     assert not list((out / "hybrid_exact").glob("part_*"))
-    assert json.loads((out / "results.json").read_text())["split"] == 1
+    assert json.loads((out / "results.json").read_text())["split"] == {"hybrid_exact": 1}
     for bad in (args[:-1] + ["3"], TINY + ["--split", "2", "--shard"],
                 ["--tune", "--split", "2"]):  # more parts than seeds; sharded; tuning
         with pytest.raises(SystemExit):
             ensemble.parse_args(bad)
+
+
+def test_default_split_two_classical_batches_one_per_hybrid(tmp_path):
+    """Without ``--split`` the classical model trains as two batches (``part_0``, ``part_1``)
+    and each hybrid as one; a single seed is one batch whatever the model; ``--split N``
+    applies to every model; a sharded run is one batch per model."""
+    out = tmp_path / "default"
+    assert ensemble.main(TINY[:3] + ["classical,hybrid_exact"] + TINY[4:]
+                         + ["--out", str(out)]) == 0
+    assert json.loads((out / "results.json").read_text())["split"] == {
+        "classical": 2, "hybrid_exact": 1}
+    assert [p.name for p in sorted((out / "classical").glob("part_*"))] == ["part_0",
+                                                                           "part_1"]
+    assert not list((out / "hybrid_exact").glob("part_*"))
+    assert "classical as 2" in (out / "summary.md").read_text()
+    assert ensemble.parse_args(["--seeds", "1"]).split == {m: 1 for m in MODEL_NAMES}
+    assert ensemble.parse_args(["--split", "3"]).split == {m: 3 for m in MODEL_NAMES}
+    assert ensemble.parse_args(["--shard"]).split == {m: 1 for m in MODEL_NAMES}
