@@ -136,7 +136,9 @@ def packed_block_grads(loss_fn, params, own_blocks, xs, aux_zeros):
 
     def round_(r, bufs):
         pos = r * width + jnp.arange(width)
-        agent = jnp.minimum(jnp.searchsorted(ends, pos, side="right"), n - 1)
+        # (one fused comparison, not a binary search's loop of small kernels)
+        agent = jnp.minimum(jnp.searchsorted(ends, pos, side="right", method="compare_all"),
+                            n - 1)
         blk = jnp.clip(pos - starts[agent], 0, n_blocks - 1)
         (loss, aux), grads = value_and_grad(jax.tree.map(lambda p: p[agent], params),
                                             jax.tree.map(lambda x: x[agent, blk], xs))

@@ -105,16 +105,31 @@ class RepeatedDense(nn.Module):
 _UNROLLED_ROWS = 64
 
 
+@jax.custom_vjp
 def ordered_sum(x: jax.Array) -> jax.Array:
     """``x.sum(0)`` added row by row in order, ``((x_0 + x_1) + x_2) + ...``: elementwise
     adds, which XLA's CPU code rounds the same in a batch of any size (its reductions do
-    not: their loops depend on the shapes around them)."""
+    not: their loops depend on the shapes around them). Its gradient is the cotangent
+    broadcast to every row (autodiff of the chain would pad each row's and add them all,
+    rows times the work)."""
     if x.shape[0] > _UNROLLED_ROWS:  # (a long unrolled chain would swell the program)
         return jax.lax.scan(lambda acc, row: (acc + row, None), x[0], x[1:])[0]
     acc = x[0]
     for row in range(1, x.shape[0]):
         acc = acc + x[row]
     return acc
+
+
+def _ordered_sum_fwd(x):
+    return ordered_sum(x), x.shape
+
+
+def _ordered_sum_bwd(shape, g):
+    # (+ 0.0: the value autodiff of the chain gives, -0.0 included, which it adds to 0)
+    return (jnp.broadcast_to(g, shape) + jnp.zeros((), g.dtype),)
+
+
+ordered_sum.defvjp(_ordered_sum_fwd, _ordered_sum_bwd)
 
 
 

@@ -164,3 +164,29 @@ def test_measure_is_the_shot_forward_value():
     ve = exact.init(jax.random.key(0), OBS[0])
     with pytest.raises(ValueError, match="finite-shot"):
         exact.apply(ve, OBS[0], jax.random.key(1), method="measure")
+
+
+@pytest.mark.parametrize("rows", [3, 32, 70])  # unrolled, and the lax.scan past 64 rows
+def test_ordered_sum_and_its_gradient(rows):
+    """``ordered_sum`` is NumPy's row-by-row float32 sum bit for bit, and its custom gradient
+    (the cotangent broadcast to every row) is what autodiff of the plain chain of adds
+    gives, bit for bit, signed zeros included."""
+    from qjax.models.networks import ordered_sum
+
+    rng = np.random.default_rng(rows)
+    x = rng.normal(size=(rows, 5)).astype(np.float32)
+    want = x[0].copy()
+    for r in x[1:]:
+        want = want + r
+    np.testing.assert_array_equal(np.asarray(ordered_sum(jnp.asarray(x))), want)
+
+    def chain(v):
+        acc = v[0]
+        for r in range(1, v.shape[0]):
+            acc = acc + v[r]
+        return acc
+
+    w = jnp.asarray(np.array([1.5, -0.0, 0.0, -2.0, 3.0], np.float32))  # -0.0 cotangent
+    got = jax.grad(lambda v: jnp.sum(ordered_sum(v) * w))(jnp.asarray(x))
+    ref = jax.grad(lambda v: jnp.sum(chain(v) * w))(jnp.asarray(x))
+    assert np.asarray(got).tobytes() == np.asarray(ref).tobytes()
