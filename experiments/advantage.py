@@ -201,9 +201,13 @@ def _sweep_section(sweep: dict | None) -> list[str]:
     out = ["## One sweep, one batch", "",
            (f"`python -m experiments.sweep --model {sweep['model']} --seeds "
            f"{_seeds_flag(sweep['seeds'])} --episodes {sweep['episodes']} {grid}` trained its "
-           f"{n} agents as one batch in {sweep['wall_time_s']:.0f} s of wall time (2 shared "
-           "CPU cores under other users' load; compilation included), on seeds "
-           f"{min(sweep['seeds'])}–{max(sweep['seeds'])}:"),
+           f"{n} agents as one batch"
+           + (" (its record is of a run resumed from its checkpoints, whose wall time "
+              f"counts only that last invocation's {sweep['wall_time_s']:.0f} s)"
+              if sweep.get("resumed") else
+              f" in {sweep['wall_time_s']:.0f} s of wall time (2 shared CPU cores under "
+              "other users' load; compilation included)")
+           + f", on seeds {min(sweep['seeds'])}–{max(sweep['seeds'])}:"),
            "", "| " + " | ".join(sweep["grid"]) + " | solved: episodes to solve | "
            "mean, unsolved at the cap |", "|" + "---|" * (len(sweep["grid"]) + 2)]
     for pt in sweep["points"]:

@@ -277,7 +277,8 @@ def write_outputs(out: Path, args, points, solved_episode, last100, record, base
                            + [s, int(solved_episode[a]), f"{last100[a]:.2f}"])
     payload = {"model": args.model, "grid": args.grid, "seeds": args.seeds,
                "episodes": args.episodes, "base_config": base.to_dict(),
-               "wall_time_s": wall, **record}
+               # this invocation's; a resumed run's earlier invocations are not included
+               "wall_time_s": wall, "resumed": bool(args.resume), **record}
     (out / "sweep.json").write_text(json.dumps(payload, indent=1))
     plot_sweep(out / "sweep.png", args.model, args.grid, record["points"], args.episodes)
 

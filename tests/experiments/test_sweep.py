@@ -121,8 +121,11 @@ def test_outputs_match_separate_runs(tiny_out):
 
 def test_resume_and_refuse_other_run(tiny_out, capsys):
     before = (tiny_out / "sweep.csv").read_text()
+    assert not json.loads((tiny_out / "sweep.json").read_text())["resumed"]
     assert sweep.main(TINY + ["--out", str(tiny_out), "--resume"]) == 0
     assert (tiny_out / "sweep.csv").read_text() == before
+    assert json.loads((tiny_out / "sweep.json").read_text())["resumed"]  # (its wall time
+    # is that invocation's only)
     other = [a if a != "lr=0.01,0.2" else "lr=0.01,0.3" for a in TINY]
     assert sweep.main(other + ["--out", str(tiny_out)]) == 2
     assert "error:" in capsys.readouterr().err
