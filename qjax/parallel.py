@@ -407,7 +407,7 @@ def train_split(config, seeds: Sequence[int], *, parts: int, workers: int | None
     the one-batch run's returns and solve episodes bit for bit: an agent's training does
     not depend on which agents share its batch (``tests/agents/test_train.py``; ``python
     -m benchmarks.floor --split`` compares the full study; the one exception known, the
-    classical parameters of agents still training at a compaction, is in
+    last bits of the classical model's parameters in long runs, is in
     :func:`qjax.agents.train`'s ``compact``); the split is part of the run:
     with ``out_dir`` each part has its own run directory ``out_dir/part_<k>`` recording
     its seeds, and a resumed run must use the same ``parts``.

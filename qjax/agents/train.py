@@ -481,8 +481,8 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
         compact: once at most half the batch is unsolved, continue on a batch of only the
             unsolved agents (halving; one recompile per halving). An agent's training does
             not depend on its batch or the batch's size: the same episodes and solve
-            episodes bit for bit, and the hybrids' parameters (the classical model's
-            parameters of agents still training at a compaction differ in the last bits:
+            episodes bit for bit, and the hybrids' parameters (in long runs the classical
+            model's parameters depend in their last bits on the agents sharing the batch:
             a known, unisolated exception, ``docs/ensemble.md``).
         desc: label of the progress bar (default: the model name).
         stop: optional ``threading.Event``; once it is set, training raises
