@@ -286,8 +286,9 @@ def train_distributed(config, seeds: Sequence[int], *, n_local_devices: int | No
     training. In a single process this is :func:`train_sharded` over the local devices.
 
     Each process's batch holds only its share of the seeds; as with :func:`train_split`,
-    the per-seed results are the single-process run's, bit for bit (an agent's training
-    does not depend on which agents share its batch; ``tests/test_parallel.py``).
+    the per-seed returns and solve episodes are the single-process run's, bit for bit (an
+    agent's training does not depend on which agents share its batch, with the exception
+    :func:`train_split` names; ``tests/test_parallel.py``).
 
     Returns:
         ``qjax.agents.EnsembleResult`` (``state`` is None; ``episodes_run`` is the maximum

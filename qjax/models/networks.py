@@ -132,7 +132,6 @@ def _ordered_sum_bwd(shape, g):
 ordered_sum.defvjp(_ordered_sum_fwd, _ordered_sum_bwd)
 
 
-
 def _theta_init(key, shape=(), dtype=jnp.float32):
     return jax.random.uniform(key, shape, dtype, -jnp.pi, jnp.pi)
 
