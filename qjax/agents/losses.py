@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from qjax.models.networks import pairwise_sum
+
 __all__ = [
     "actor_loss",
     "critic_loss",
@@ -79,9 +81,11 @@ def discounted_returns(rewards: jax.Array, terminated: jax.Array, valid: jax.Arr
 
 
 def masked_mean(x: jax.Array, valid: jax.Array) -> jax.Array:
-    """Mean of ``x`` over the valid steps (0 if none)."""
+    """Mean of ``x`` (``(T,)``) over the valid steps (0 if none), summed in a fixed order
+    (:func:`qjax.models.networks.pairwise_sum`): an agent's value, and the returns
+    :func:`normalize_over_valid` standardises with it, do not depend on its batch."""
     w = valid.astype(x.dtype)
-    return jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)
+    return pairwise_sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)
 
 
 def normalize_over_valid(x: jax.Array, valid: jax.Array, eps: float = 1e-8) -> jax.Array:

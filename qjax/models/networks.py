@@ -132,6 +132,25 @@ def _ordered_sum_bwd(shape, g):
 ordered_sum.defvjp(_ordered_sum_fwd, _ordered_sum_bwd)
 
 
+def pairwise_sum(x: jax.Array) -> jax.Array:
+    """``x.sum(-1)`` in a fixed order: the last axis zero-padded to a power of two, then
+    its halves added elementwise until one element is left. Elementwise adds round the same
+    in a batch of any size; XLA's CPU reductions do not (:func:`ordered_sum`): a ``vmap``
+    of ``jnp.sum`` over a 500-step episode rounded differently for batches of up to 8 agents
+    than for 10 or more."""
+    x = jnp.asarray(x)
+    n = x.shape[-1]
+    if n == 0:
+        return jnp.zeros(x.shape[:-1], x.dtype)
+    size = 1 << (n - 1).bit_length()
+    if size != n:  # (x + 0 is x, up to the sign of a zero)
+        x = jnp.concatenate([x, jnp.zeros(x.shape[:-1] + (size - n,), x.dtype)], axis=-1)
+    while x.shape[-1] > 1:
+        half = x.shape[-1] // 2
+        x = x[..., :half] + x[..., half:]
+    return x[..., 0]
+
+
 def _theta_init(key, shape=(), dtype=jnp.float32):
     return jax.random.uniform(key, shape, dtype, -jnp.pi, jnp.pi)
 

@@ -12,6 +12,7 @@ from qjax.agents import (
     critic_loss,
     discounted_returns,
     huber,
+    masked_mean,
     normalize_over_valid,
 )
 
@@ -117,6 +118,24 @@ def test_normalize_over_valid():
     got = np.asarray(normalize_over_valid(x, valid))[:3]
     ref = np.array([1.0, 2.0, 3.0])
     np.testing.assert_allclose(got, (ref - ref.mean()) / (ref.std() + 1e-8), rtol=1e-5)
+
+
+def test_normalize_over_valid_does_not_depend_on_the_batch():
+    """Vmapped over agents, the standardised returns of an agent are the same bit for bit
+    in a batch of any size (``jnp.sum``'s reduction rounded a 500-step episode differently
+    in batches of up to 8 agents than of 50), and the fixed-order mean is the float64 mean
+    to float32 rounding."""
+    x = jax.random.normal(jax.random.key(1), (50, 500)) * 30.0 + 50.0
+    valid = jnp.arange(500)[None] < jax.random.randint(jax.random.key(2), (50, 1), 10, 500)
+    f = jax.jit(jax.vmap(normalize_over_valid))
+    full = np.asarray(f(x, valid))
+    for n in (1, 2, 3, 5, 8, 10, 25):
+        np.testing.assert_array_equal(np.asarray(f(x[:n], valid[:n])), full[:n])
+    xs, vs = np.asarray(x, np.float64), np.asarray(valid)
+    ref = np.array([r[v].mean() for r, v in zip(xs, vs)])
+    got = np.asarray(jax.vmap(masked_mean)(x, valid))
+    np.testing.assert_allclose(got, ref, rtol=4 * np.finfo(np.float32).eps * np.log2(512))
+    assert float(masked_mean(x[0], jnp.zeros(500, bool))) == 0.0
 
 
 def test_returns_over_a_given_length_are_the_full_recursion():
