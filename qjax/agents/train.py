@@ -72,6 +72,7 @@ __all__ = [
     "Trainer",
     "Transition",
     "agent_fns",
+    "compaction_floor",
     "default_cache_dir",
     "enable_compilation_cache",
     "grouped_rollout",
@@ -459,7 +460,7 @@ class EnsembleResult:
 
 def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bool = False,
           progress: bool = True, chunk_episodes: int = 50, sharding=None,
-          compact: bool = True, desc: str | None = None, stop=None,
+          compact: bool | int = True, desc: str | None = None, stop=None,
           rollout_threads: int = 1) -> EnsembleResult:
     """Train one agent per seed, all seeds in one vmapped, jitted batch.
 
@@ -479,7 +480,9 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             ``jax.device_put`` onto it (every leaf has the seed axis leading). Disables
             ``compact`` (the batch keeps its size).
         compact: once at most half the batch is unsolved, continue on a batch of only the
-            unsolved agents (halving; one recompile per halving). An agent's training does
+            unsolved agents (halving; one recompile per halving), down to
+            :func:`compaction_floor` (True: 12 agents for the hybrids, 2 for the classical
+            model; an integer: that many; False: never). An agent's training does
             not depend on its batch or the batch's size: the same episodes and solve
             episodes bit for bit, and the hybrids' parameters (in long runs the classical
             model's parameters depend in their last bits on the agents sharing the batch:
@@ -685,7 +688,7 @@ def _start(configs, seeds, out_dir, resume: bool):
 
 def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir=None,
                 resume: bool = False, progress: bool = True, chunk_episodes: int = 50,
-                sharding=None, compact: bool = True,
+                sharding=None, compact: bool | int = True,
                 desc: str | None = None, stop=None,
                 rollout_threads: int = 1) -> EnsembleResult:
     """Like :func:`train`, but agent ``i`` has its own config ``configs[i]``.
@@ -702,9 +705,10 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
     n, n_episodes = len(seeds), configs[0].episodes
     t0 = time.perf_counter()
     state, record, saved = _start(configs, seeds, out_dir, resume)
+    floor = compaction_floor(configs[0], compact)
     if sharding is not None:
         state = jax.device_put(state, sharding)
-        compact = False
+        floor = None
     trainer = _trainer(*static_config(configs))
     threads = 1 if sharding is not None else validate.positive_int(rollout_threads,
                                                                    "rollout_threads")
@@ -719,9 +723,9 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
         while done < n_episodes and not solved.all():
             m = min(chunk_episodes, n_episodes - done)
             active = np.flatnonzero(~solved)
-            if compact and len(active) <= size // 2:
+            if floor is not None and len(active) <= size // 2 and size // 2 >= floor:
                 # drop solved agents: a smaller batch (recompiles once per halving)
-                size, members = _bucket(len(active), size), active
+                size, members = _bucket(len(active), size, floor), active
             t_chunk = time.perf_counter()
             state, metrics, rows = _run_chunk(trainer.threaded_chunk(m, threads), state,
                                               members, size, n)
@@ -785,6 +789,26 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     return path
 
 
+#: Smallest batch compaction makes by default for the models with the packed update (the
+#: hybrids): below about a dozen agents their cost per loop step is flat (fixed per-step
+#: work, not per-agent arithmetic: ``hybrid_ps`` 16-22 us per step at 2-12 agents, 27 at
+#: 25, 50 at 50), so a smaller batch saves little while each new size is one more program
+#: to compile (about 11 s for ``hybrid_ps`` from an empty cache). ``benchmarks/README.md``.
+PACKED_COMPACT_MIN = 12
+
+
+def compaction_floor(config: TrainConfig, compact: bool | int = True) -> int | None:
+    """The smallest batch :func:`train_batch` compacts to, for its ``compact`` argument:
+    None for False (no compaction); for True :data:`PACKED_COMPACT_MIN` with the packed
+    update, else :data:`MIN_BATCH` (the classical update's cost is per agent); an integer
+    ``n >= MIN_BATCH`` as given."""
+    if isinstance(compact, bool | np.bool_):
+        if not compact:
+            return None
+        return PACKED_COMPACT_MIN if packs_update(config) else MIN_BATCH
+    return validate.integer(compact, "compact", lo=MIN_BATCH)
+
+
 #: Smallest batch a chunk runs (fewer agents are padded with copies): XLA compiles a batch
 #: of one agent without its batch axis, and some of its kernels then round differently
 #: (the critic's output bias drifted by 1e-9 in 4 episodes), so an agent trained alone
@@ -792,11 +816,11 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
 MIN_BATCH = 2
 
 
-def _bucket(k: int, current: int) -> int:
+def _bucket(k: int, current: int, floor: int) -> int:
     """Batch size for ``k`` active agents when shrinking from ``current``: halve until it
-    would no longer hold them (at least :data:`MIN_BATCH`)."""
+    would no longer hold them or would fall below ``floor`` (and :data:`MIN_BATCH`)."""
     size = current
-    while size // 2 >= max(k, MIN_BATCH):
+    while size // 2 >= max(k, floor, MIN_BATCH):
         size //= 2
     return max(size, k, MIN_BATCH)
 

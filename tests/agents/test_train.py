@@ -95,7 +95,7 @@ def test_compaction_does_not_change_results(model, ansatz):
     seeds = list(range(32, 48))  # (a set where solve episodes are varied: a precondition)
     cfg = TINY.replace(episode_seconds=0.3, model=model, ansatz=ansatz)  # 15 steps
     full = train(cfg, seeds, progress=False, chunk_episodes=2, compact=False)
-    small = train(cfg, seeds, progress=False, chunk_episodes=2, compact=True)
+    small = train(cfg, seeds, progress=False, chunk_episodes=2, compact=2)  # to 2 agents
     se = full.solved_episode
     assert (se >= 0).sum() >= 8 and len(set(se[se >= 0].tolist())) >= 4, se  # compacts
     np.testing.assert_array_equal(small.returns, full.returns)
@@ -397,6 +397,24 @@ def test_grouped_episode_equals_batched_episode():
     assert not _trees_equal(a.actor_params, state.actor_params)
 
 
+def test_compaction_floor():
+    """``compact``: False never compacts; True compacts the hybrids (flat per-step cost
+    below a dozen agents) to 12 agents and the classical model to 2; an integer is the
+    floor itself, refused below the 2-agent minimum or when not an integer."""
+    from qjax.agents.train import MIN_BATCH, PACKED_COMPACT_MIN, _bucket, compaction_floor
+
+    hybrid, classical = TINY.replace(model="hybrid_ps"), TINY.replace(model="classical")
+    assert compaction_floor(hybrid, False) is None
+    assert compaction_floor(hybrid, True) == PACKED_COMPACT_MIN == 12
+    assert compaction_floor(classical, True) == MIN_BATCH == 2
+    assert compaction_floor(hybrid, 3) == 3
+    for bad in (1, 0, 2.5, "4"):
+        with pytest.raises((ValueError, TypeError), match="compact"):
+            compaction_floor(hybrid, bad)
+    assert _bucket(3, 50, 12) == 12 and _bucket(3, 50, 2) == 3 and _bucket(20, 50, 12) == 25
+    assert _bucket(1, 4, 2) == 2
+
+
 def test_threaded_chunk_equals_chunk():
     """The classical trainer's episodes with the loop's agent groups run on several threads
     at once (shares of whole groups, uneven ones included; one program per stage and
@@ -604,6 +622,14 @@ def test_an_agents_training_does_not_depend_on_its_batch(model):
     assert _trees_equal((small.actor_params, small.critic_params),
                         jax.tree.map(lambda x: np.asarray(x)[:25],
                                      (big.actor_params, big.critic_params)))
+    # standardised returns (the transfer recipe's) in small batches (a compacted 10-agent
+    # run): their per-episode mean and std once rounded differently below 10 agents
+    norm = cfg.replace(normalize_returns=True, episode_seconds=10.0, episodes=1)
+    ten = train(norm, list(range(10)), progress=False, chunk_episodes=1)
+    three = train(norm, [0, 4, 5], progress=False, chunk_episodes=1)
+    assert _trees_equal((three.actor_params, three.critic_params),
+                        jax.tree.map(lambda x: np.asarray(x)[[0, 4, 5]],
+                                     (ten.actor_params, ten.critic_params)))
     # a seed alone (XLA drops a batch axis of size 1: the trainer pads it to MIN_BATCH;
     # unpadded, seed 0's classical critic output bias differs in 4 episodes)
     cfg4 = TrainConfig(model=model, episodes=4, actor_lr=0.002, critic_lr=0.002)
