@@ -464,6 +464,12 @@ class ClassicalCritic(_ClassicalBase):
     def __call__(self, obs: jax.Array, key: jax.Array | None = None,
                  observed: jax.Array | None = None) -> jax.Array:
         del key, observed
+        if jnp.ndim(obs) == 1:
+            # one observation (the bootstrap value V(s_T)) runs as two equal rows: XLA
+            # makes the last layer's 256-long dot product a reduction, whose rounding under
+            # vmap depends on the batch size (V(s_T) of a capped episode differed in
+            # batches of up to 12 agents against 25); a matrix product's does not
+            return self._mlp(jnp.stack([obs, obs]))[0, 0]
         return self._mlp(obs)[..., 0]
 
 

@@ -190,3 +190,22 @@ def test_ordered_sum_and_its_gradient(rows):
     got = jax.grad(lambda v: jnp.sum(ordered_sum(v) * w))(jnp.asarray(x))
     ref = jax.grad(lambda v: jnp.sum(chain(v) * w))(jnp.asarray(x))
     assert np.asarray(got).tobytes() == np.asarray(ref).tobytes()
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_one_observation_does_not_depend_on_the_batch(name):
+    """Actor and critic on one observation per agent, vmapped over agents with their own
+    parameters: the same outputs bit for bit in a batch of any size (the bootstrap value
+    V(s_T) and the rollout's logits). The classical critic's last layer on one observation
+    is a 256-long dot product, which XLA rounded differently in batches of up to 12
+    agents than of 25."""
+    actor, critic = make_models(name)
+    obs = jax.random.normal(jax.random.key(0), (25, 4)) * 0.2
+    keys = jax.random.split(jax.random.key(1), 25)
+    for module in (actor, critic):
+        params = jax.vmap(lambda k: module.init(k, obs[0], k))(keys)
+        f = jax.jit(jax.vmap(lambda p, o, k: module.apply(p, o, k)))
+        full = np.asarray(f(params, obs, keys))
+        for n in (1, 2, 3, 5, 8, 12, 16):
+            sub = jax.tree.map(lambda x: x[:n], params)
+            np.testing.assert_array_equal(np.asarray(f(sub, obs[:n], keys[:n])), full[:n])
