@@ -287,8 +287,8 @@ def train_distributed(config, seeds: Sequence[int], *, n_local_devices: int | No
 
     Each process's batch holds only its share of the seeds; as with :func:`train_split`,
     the per-seed returns and solve episodes are the single-process run's, bit for bit (an
-    agent's training does not depend on which agents share its batch, with the exception
-    :func:`train_split` names; ``tests/test_parallel.py``).
+    agent's training does not depend on which agents share its batch;
+    ``tests/test_parallel.py``).
 
     Returns:
         ``qjax.agents.EnsembleResult`` (``state`` is None; ``episodes_run`` is the maximum
@@ -407,9 +407,7 @@ def train_split(config, seeds: Sequence[int], *, parts: int, workers: int | None
     Faster than one batch where one batch's episode loop keeps a single core busy, and
     the one-batch run's returns and solve episodes bit for bit: an agent's training does
     not depend on which agents share its batch (``tests/agents/test_train.py``; ``python
-    -m benchmarks.floor --split`` compares the full study; the one exception known, the
-    last bits of the classical model's parameters in long runs, is in
-    :func:`qjax.agents.train`'s ``compact``); the split is part of the run:
+    -m benchmarks.floor --split`` compares the full study); the split is part of the run:
     with ``out_dir`` each part has its own run directory ``out_dir/part_<k>`` recording
     its seeds, and a resumed run must use the same ``parts``.
 

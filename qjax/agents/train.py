@@ -483,10 +483,8 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             unsolved agents (halving; one recompile per halving), down to
             :func:`compaction_floor` (True: 12 agents for the hybrids, 2 for the classical
             model; an integer: that many; False: never). An agent's training does
-            not depend on its batch or the batch's size: the same episodes and solve
-            episodes bit for bit, and the hybrids' parameters (in long runs the classical
-            model's parameters depend in their last bits on the agents sharing the batch:
-            a known, unisolated exception, ``docs/ensemble.md``).
+            not depend on its batch or the batch's size: the same episodes, solve
+            episodes and parameters bit for bit.
         desc: label of the progress bar (default: the model name).
         stop: optional ``threading.Event``; once it is set, training raises
             :class:`TrainingStopped` after the current chunk (and its checkpoint): how a
