@@ -203,9 +203,9 @@ def test_one_observation_does_not_depend_on_the_batch(name):
     obs = jax.random.normal(jax.random.key(0), (25, 4)) * 0.2
     keys = jax.random.split(jax.random.key(1), 25)
     for module in (actor, critic):
-        params = jax.vmap(lambda k: module.init(k, obs[0], k))(keys)
-        f = jax.jit(jax.vmap(lambda p, o, k: module.apply(p, o, k)))
+        params = jax.vmap(lambda k, m=module: m.init(k, obs[0], k))(keys)
+        f = jax.jit(jax.vmap(module.apply))
         full = np.asarray(f(params, obs, keys))
         for n in (1, 2, 3, 5, 8, 12, 16):
-            sub = jax.tree.map(lambda x: x[:n], params)
+            sub = jax.tree.map(lambda x, n=n: x[:n], params)
             np.testing.assert_array_equal(np.asarray(f(sub, obs[:n], keys[:n])), full[:n])
