@@ -136,7 +136,7 @@ def pairwise_sum(x: jax.Array) -> jax.Array:
     """``x.sum(-1)`` in a fixed order: the last axis zero-padded to a power of two, then
     its halves added elementwise until one element is left. Elementwise adds round the same
     in a batch of any size; XLA's CPU reductions do not (:func:`ordered_sum`): a ``vmap``
-    of ``jnp.sum`` over a 500-step episode rounded differently for batches of up to 8 agents
+    of ``jnp.sum`` over a 500-step episode rounds differently for batches of up to 8 agents
     than for 10 or more."""
     x = jnp.asarray(x)
     n = x.shape[-1]
@@ -467,8 +467,8 @@ class ClassicalCritic(_ClassicalBase):
         if jnp.ndim(obs) == 1:
             # one observation (the bootstrap value V(s_T)) runs as two equal rows: XLA
             # makes the last layer's 256-long dot product a reduction, whose rounding under
-            # vmap depends on the batch size (V(s_T) of a capped episode differed in
-            # batches of up to 12 agents against 25); a matrix product's does not
+            # vmap depends on the batch size (batches of up to 12 agents round V(s_T)
+            # differently than 25 do); a matrix product's does not
             return self._mlp(jnp.stack([obs, obs]))[0, 0]
         return self._mlp(obs)[..., 0]
 

@@ -122,7 +122,7 @@ def test_normalize_over_valid():
 
 def test_normalize_over_valid_does_not_depend_on_the_batch():
     """Vmapped over agents, the standardised returns of an agent are the same bit for bit
-    in a batch of any size (``jnp.sum``'s reduction rounded a 500-step episode differently
+    in a batch of any size (``jnp.sum``'s reduction rounds a 500-step episode differently
     in batches of up to 8 agents than of 50), and the fixed-order mean is the float64 mean
     to float32 rounding."""
     x = jax.random.normal(jax.random.key(1), (50, 500)) * 30.0 + 50.0

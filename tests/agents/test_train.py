@@ -623,7 +623,8 @@ def test_an_agents_training_does_not_depend_on_its_batch(model):
                         jax.tree.map(lambda x: np.asarray(x)[:25],
                                      (big.actor_params, big.critic_params)))
     # standardised returns (the transfer recipe's) in small batches (a compacted 10-agent
-    # run): their per-episode mean and std once rounded differently below 10 agents
+    # run): XLA's reductions round their per-episode mean and std differently below 10
+    # agents, so the trainer sums them in a fixed order
     norm = cfg.replace(normalize_returns=True, episode_seconds=10.0, episodes=1)
     ten = train(norm, list(range(10)), progress=False, chunk_episodes=1)
     three = train(norm, [0, 4, 5], progress=False, chunk_episodes=1)

@@ -197,8 +197,8 @@ def test_one_observation_does_not_depend_on_the_batch(name):
     """Actor and critic on one observation per agent, vmapped over agents with their own
     parameters: the same outputs bit for bit in a batch of any size (the bootstrap value
     V(s_T) and the rollout's logits). The classical critic's last layer on one observation
-    is a 256-long dot product, which XLA rounded differently in batches of up to 12
-    agents than of 25."""
+    is a 256-long dot product, which XLA rounds differently in batches of up to 12
+    agents than of 25 unless it is a matrix product."""
     actor, critic = make_models(name)
     obs = jax.random.normal(jax.random.key(0), (25, 4)) * 0.2
     keys = jax.random.split(jax.random.key(1), 25)
