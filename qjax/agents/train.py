@@ -721,9 +721,10 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
         while done < n_episodes and not solved.all():
             m = min(chunk_episodes, n_episodes - done)
             active = np.flatnonzero(~solved)
-            if floor is not None and len(active) <= size // 2 and size // 2 >= floor:
+            smaller = size if floor is None else _bucket(len(active), size, floor)
+            if smaller < size:
                 # drop solved agents: a smaller batch (recompiles once per halving)
-                size, members = _bucket(len(active), size, floor), active
+                size, members = smaller, active
             t_chunk = time.perf_counter()
             state, metrics, rows = _run_chunk(trainer.threaded_chunk(m, threads), state,
                                               members, size, n)
