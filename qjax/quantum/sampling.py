@@ -91,16 +91,21 @@ def _btrs_round(u, v, consts):
     return k, squeeze | (~outside & (log_v <= bound))
 
 
-def _btrs(key, u, rounds, n, q, use):
+def _btrs(draw, u, rounds, n, q, use, again):
     """BTRS for the lanes where ``use`` (``n q >= 10``), given ``2 rounds`` proposal
-    uniforms ``u[2 i], u[2 i + 1]`` per lane; other lanes: any value, ignored."""
+    uniforms ``u[2 i], u[2 i + 1]`` per lane; other lanes: any value, ignored. ``draw(i)``:
+    the ``(2, *q.shape)`` uniforms of extra round ``i`` (1, 2, ...); ``again``: the traced
+    false of :func:`~qjax.quantum._stored.stored`."""
     # the per-lane constants once, materialised (fused, they would be recomputed per round)
     consts = lax.optimization_barrier(_btrs_constants(n, q))
     # all rounds as one leading axis (a graph ROUNDS times smaller to compile than an
     # unrolled loop); the first accepted round wins, picked by a one-hot sum (no gather).
-    # One reduction reads the acceptance test (XLA recomputes a fused producer in every
-    # consumer: an argmax and an any over it computed the logs twice)
-    ks, acc = _btrs_round(u[0:2 * rounds:2], u[1:2 * rounds:2], consts)
+    # The rounds' proposals and acceptance tests are stored (one elementwise kernel, which
+    # vectorises over the lanes), not fused into the reductions that read them (a
+    # reduction's fused producer runs once per output, lane by lane, and XLA recomputes it
+    # in every consumer)
+    ks, acc = stored(lambda: _btrs_round(u[0:2 * rounds:2], u[1:2 * rounds:2], consts),
+                     again)
     index = jnp.arange(rounds).reshape((rounds,) + (1,) * q.ndim)
     left = jnp.max(jnp.where(acc, rounds - index, 0), axis=0)  # rounds - first accepted
     k = jnp.sum(jnp.where(index == rounds - left, ks, 0.0), axis=0)  # 0 if none accepted
@@ -111,7 +116,7 @@ def _btrs(key, u, rounds, n, q, use):
 
     def another_round(carry):
         k, accepted, i = carry
-        uv = jax.random.uniform(jax.random.fold_in(key, i), (2,) + q.shape, q.dtype)
+        uv = draw(i)
         k_new, acc = _btrs_round(uv[0], uv[1], consts)
         take = ~accepted & acc
         return jnp.where(take, k_new, k), accepted | acc, i + 1
@@ -225,31 +230,83 @@ def _binomial(key, n, p, rounds, uniforms):
     p = jnp.asarray(p)
     if not jnp.issubdtype(p.dtype, jnp.floating):
         p = p.astype(jnp.zeros(()).dtype)
-    n = jnp.floor(jnp.broadcast_to(jnp.asarray(n, p.dtype), p.shape))
+    n = jnp.broadcast_to(jnp.asarray(n, p.dtype), p.shape)
+    # one draw of all the uniforms a lane normally needs (random-bit calls, not the
+    # arithmetic, are what costs under vmap); the rare extra BTRS rounds fold in 1, 2, ...
+    if uniforms is None:
+        u = binomial_uniforms(key, p.shape, p.dtype, rounds)
+    else:  # drawn for any number of rounds: their count is the leading axis
+        u = jnp.asarray(uniforms, p.dtype)
+        rounds = (u.shape[0] - 1) // 2 if u.ndim else 0
+        if rounds < 1 or u.shape != (2 * rounds + 1,) + p.shape:
+            raise ValueError(f"uniforms must have shape (2 rounds + 1, *{p.shape}) "
+                             f"(binomial_uniforms), got {u.shape}")
+    return _lanes(key, n, p, u)
+
+
+def _draw_fn(keys, shape, dtype):
+    """``draw(i)``: the uniforms ``(2, *shape)`` of extra BTRS round ``i``, from
+    ``fold_in(key, i)``: of the one key of the array (``keys`` a scalar key), or of each
+    lane's key (``keys`` shaped as the trailing axes of ``shape``, the batch moved last)."""
+    lead = shape[:len(shape) - keys.ndim]
+
+    def one(key, i):
+        return jax.random.uniform(jax.random.fold_in(key, i), (2,) + lead, dtype)
+
+    if keys.ndim == 0:
+        return functools.partial(one, keys)
+    return lambda i: jax.vmap(one, (0, None), -1)(keys.ravel(), i).reshape((2,) + shape)
+
+
+def _lanes_impl(key, n, p, u):
+    """The counts of :func:`binomial` from its uniforms ``u`` (``(2 rounds + 1, *p.shape)``);
+    ``key``: the key of the extra BTRS rounds, one per trailing axis of ``p`` it has."""
+    rounds = (u.shape[0] - 1) // 2
+    n = jnp.floor(n)
     invalid = ~((p >= 0.0) & (p <= 1.0)) | ~jnp.isfinite(n) | (n < 0)
     n = jnp.where(invalid, 0.0, n)
     flip = p > 0.5
     q = jnp.where(invalid, 0.0, jnp.where(flip, 1.0 - p, p))
-    # one draw of all the uniforms a lane normally needs (random-bit calls, not the
-    # arithmetic, are what costs under vmap); the rare extra BTRS rounds fold in 1, 2, ...
-    if uniforms is None:
-        u = binomial_uniforms(key, q.shape, q.dtype, rounds)
-    else:  # drawn for any number of rounds: their count is the leading axis
-        u = jnp.asarray(uniforms, q.dtype)
-        rounds = (u.shape[0] - 1) // 2 if u.ndim else 0
-        if rounds < 1 or u.shape != (2 * rounds + 1,) + q.shape:
-            raise ValueError(f"uniforms must have shape (2 rounds + 1, *{q.shape}) "
-                             f"(binomial_uniforms), got {u.shape}")
     # the lanes stored once: fused, every kernel of the sampler below would recompute p
     # (the circuit) from its inputs (the paper circuit's trainer episode: 22 % faster, the
     # same counts bit for bit). Uniforms are never negative: the loop runs once.
-    n, q, flip, invalid = stored(lambda: (n, q, flip, invalid),
-                                 u.ravel()[0] < 0 if u.size else False)
+    again = u.ravel()[0] < 0 if u.size else False
+    n, q, flip, invalid = stored(lambda: (n, q, flip, invalid), again)
     use_inv = n * q < 10.0
     # BTRS lanes see (n, q) = (1e4, 0.5) where inversion is used, so the constants are finite
-    k_b = _btrs(key, u, rounds, jnp.where(use_inv, 1e4, n), jnp.where(use_inv, 0.5, q),
-                ~use_inv)
+    k_b = _btrs(_draw_fn(key, q.shape, q.dtype), u, rounds, jnp.where(use_inv, 1e4, n),
+                jnp.where(use_inv, 0.5, q), ~use_inv, again)
     k_i = _inversion(u[2 * rounds], n, jnp.where(use_inv, q, 0.0), use_inv)
     k = jnp.where(use_inv, k_i, k_b)
     k = jnp.where(flip, n - k, k)
     return jnp.where(invalid, jnp.nan, k)
+
+
+_lanes = jax.custom_jvp(jax.custom_batching.custom_vmap(_lanes_impl))
+
+
+@_lanes.fun.def_vmap
+def _lanes_vmap(axis_size, in_batched, key, n, p, u):
+    # Under vmap the lanes of the batch become the *last* axis (XLA lays arrays out
+    # row-major, so elementwise kernels then run along contiguous lanes; with the batch
+    # leading, the rounds axis of ``u`` (13 long) is the minor one and the sampler's
+    # kernels run lane by lane): the same arithmetic per lane, so the same counts bit for
+    # bit, and the extra rounds still draw from each lane's own key.
+    if p.ndim > 1 if in_batched[2] else p.ndim > 0:
+        return jax.vmap(_lanes_impl, tuple(0 if b else None for b in in_batched))(
+            key, n, p, u), True
+
+    def last(x, batched):
+        if batched:
+            return jnp.moveaxis(x, 0, -1)
+        return jnp.broadcast_to(x[..., None], x.shape + (axis_size,))
+
+    key, n, p, u = (last(x, b) for x, b in zip((key, n, p, u), in_batched, strict=True))
+    return jnp.moveaxis(_lanes(key, n, p, u), -1, 0), True
+
+
+@_lanes.defjvp
+def _lanes_jvp(primals, tangents):
+    # counts are piecewise constant in p: a zero derivative, as the jnp ops above give
+    k = _lanes(*primals)
+    return k, jnp.zeros_like(k)

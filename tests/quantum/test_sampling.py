@@ -130,3 +130,34 @@ def test_uniform01_is_uniform_and_its_two_words_independent():
     raw = jax.random.PRNGKey(3)
     np.testing.assert_array_equal(np.asarray(uniform01(raw, (4,))),
                                   np.asarray(jax.random.uniform(raw, (4,))))
+
+
+def test_vmapped_counts_are_each_lanes_own():
+    """Under vmap (the rollout's call: one count per agent) the batch runs with the lanes
+    as its last axis; every lane's count is the one its own unbatched call gives, bit for
+    bit: BTRS, the extra rounds (one round up front sends ~20 % of the lanes there, each
+    drawing from its own key), inversion, the flip, an unbatched key, nested vmaps."""
+    m = 512
+    p = jax.random.uniform(jax.random.key(6), (m,)) ** jnp.linspace(0.2, 6.0, m)
+    n = jnp.where(jnp.arange(m) % 3 == 0, 37.0, 4096.0)
+    keys = jax.random.split(jax.random.key(7), m)
+    for rounds in (1, 6):
+        one = jax.jit(lambda k, nn, pp, r=rounds: binomial(k, nn, pp, rounds=r))
+        lanes = np.array([one(keys[i], n[i], p[i]) for i in range(m)])
+        batched = jax.jit(jax.vmap(lambda k, nn, pp, r=rounds: binomial(k, nn, pp, rounds=r)))
+        np.testing.assert_array_equal(np.asarray(batched(keys, n, p)), lanes)
+        if rounds == 1:  # the extra rounds ran for many lanes
+            k6 = np.asarray(jax.vmap(binomial, (0, 0, 0))(keys, n, p))
+            assert 0.05 < np.mean(lanes != k6) < 0.99
+        nested = jax.jit(jax.vmap(jax.vmap(
+            lambda k, nn, pp, r=rounds: binomial(k, nn, pp, rounds=r))))
+        np.testing.assert_array_equal(
+            np.asarray(nested(keys.reshape(16, 32), n.reshape(16, 32), p.reshape(16, 32))),
+            lanes.reshape(16, 32))
+    shared = jax.random.key(8)
+    np.testing.assert_array_equal(
+        np.asarray(jax.jit(jax.vmap(lambda pp: binomial(shared, 4096.0, pp, rounds=1)))(p)),
+        np.array([binomial(shared, 4096.0, p[i], rounds=1) for i in range(m)]))
+    # counts are piecewise constant in p: zero derivative, batched or not
+    g = jax.grad(lambda pp: jax.vmap(binomial, (0, None, 0))(keys, 4096.0, pp).sum())(p)
+    np.testing.assert_array_equal(np.asarray(g), np.zeros(m))
