@@ -287,11 +287,17 @@ _lanes = jax.custom_jvp(jax.custom_batching.custom_vmap(_lanes_impl))
 
 @_lanes.fun.def_vmap
 def _lanes_vmap(axis_size, in_batched, key, n, p, u):
-    # Under vmap the lanes of the batch become the *last* axis (XLA lays arrays out
-    # row-major, so elementwise kernels then run along contiguous lanes; with the batch
-    # leading, the rounds axis of ``u`` (13 long) is the minor one and the sampler's
-    # kernels run lane by lane): the same arithmetic per lane, so the same counts bit for
-    # bit, and the extra rounds still draw from each lane's own key.
+    # Under vmap, one count per lane: the lanes of the batch become the *last* axis (XLA
+    # lays arrays out row-major, so the sampler's kernels run along contiguous lanes; with
+    # the batch leading, the uniforms' 13-long axis is the minor one and the kernels run
+    # lane by lane): the same arithmetic per lane, so the same counts bit for bit, and the
+    # extra rounds still draw from each lane's own key. The moved uniforms are stored:
+    # fused, their reads (a strided gather from the rollout's block of noise) keep the
+    # kernels from vectorising. (The rollout's acting step: the 50-seed study's
+    # ``hybrid_ps`` trains in 15-16 s instead of 19.) Lanes that are arrays keep vmap's own
+    # batching: moving their batch axis is a transpose, which changes how XLA fuses the
+    # circuit into the sampler and with it float rounding (measured: a parameter-shift
+    # training run diverged from the default batching's after 84 episodes).
     if p.ndim > 1 if in_batched[2] else p.ndim > 0:
         return jax.vmap(_lanes_impl, tuple(0 if b else None for b in in_batched))(
             key, n, p, u), True
@@ -302,6 +308,7 @@ def _lanes_vmap(axis_size, in_batched, key, n, p, u):
         return jnp.broadcast_to(x[..., None], x.shape + (axis_size,))
 
     key, n, p, u = (last(x, b) for x, b in zip((key, n, p, u), in_batched, strict=True))
+    u = stored(lambda: u, u.ravel()[0] < 0 if u.size else False)  # (never negative)
     return jnp.moveaxis(_lanes(key, n, p, u), -1, 0), True
 
 
