@@ -258,9 +258,10 @@ def _draw_fn(keys, shape, dtype):
     return lambda i: jax.vmap(one, (0, None), -1)(keys.ravel(), i).reshape((2,) + shape)
 
 
-def _lanes_impl(key, n, p, u):
+def _counts(key, n, p, u, store_u: bool):
     """The counts of :func:`binomial` from its uniforms ``u`` (``(2 rounds + 1, *p.shape)``);
-    ``key``: the key of the extra BTRS rounds, one per trailing axis of ``p`` it has."""
+    ``key``: the key of the extra BTRS rounds, one per trailing axis of ``p`` it has;
+    ``store_u``: store ``u`` with the lanes (see :func:`_lanes_vmap`)."""
     rounds = (u.shape[0] - 1) // 2
     n = jnp.floor(n)
     invalid = ~((p >= 0.0) & (p <= 1.0)) | ~jnp.isfinite(n) | (n < 0)
@@ -271,7 +272,10 @@ def _lanes_impl(key, n, p, u):
     # (the circuit) from its inputs (the paper circuit's trainer episode: 22 % faster, the
     # same counts bit for bit). Uniforms are never negative: the loop runs once.
     again = u.ravel()[0] < 0 if u.size else False
-    n, q, flip, invalid = stored(lambda: (n, q, flip, invalid), again)
+    if store_u:
+        n, q, flip, invalid, u = stored(lambda: (n, q, flip, invalid, u), again)
+    else:
+        n, q, flip, invalid = stored(lambda: (n, q, flip, invalid), again)
     use_inv = n * q < 10.0
     # BTRS lanes see (n, q) = (1e4, 0.5) where inversion is used, so the constants are finite
     k_b = _btrs(_draw_fn(key, q.shape, q.dtype), u, rounds, jnp.where(use_inv, 1e4, n),
@@ -280,6 +284,10 @@ def _lanes_impl(key, n, p, u):
     k = jnp.where(use_inv, k_i, k_b)
     k = jnp.where(flip, n - k, k)
     return jnp.where(invalid, jnp.nan, k)
+
+
+def _lanes_impl(key, n, p, u):
+    return _counts(key, n, p, u, False)
 
 
 _lanes = jax.custom_jvp(jax.custom_batching.custom_vmap(_lanes_impl))
@@ -308,8 +316,7 @@ def _lanes_vmap(axis_size, in_batched, key, n, p, u):
         return jnp.broadcast_to(x[..., None], x.shape + (axis_size,))
 
     key, n, p, u = (last(x, b) for x, b in zip((key, n, p, u), in_batched, strict=True))
-    u = stored(lambda: u, u.ravel()[0] < 0 if u.size else False)  # (never negative)
-    return jnp.moveaxis(_lanes(key, n, p, u), -1, 0), True
+    return jnp.moveaxis(_counts(key, n, p, u, True), -1, 0), True
 
 
 @_lanes.defjvp
