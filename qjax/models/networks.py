@@ -20,6 +20,7 @@ from qjax.env import encode_beta, features, reduced_state
 from qjax.models.ansatz import Ansatz, make_ansatz
 from qjax.models.pqc import PQCConfig
 from qjax.quantum import estimate_from_prob_one, observed_shot_expval, pqc_expval, prob_one
+from qjax.quantum._stored import kept
 from qjax.quantum.noise import NoiseProfile
 
 __all__ = [
@@ -184,8 +185,10 @@ class _HybridBase(nn.Module):
         if observed is not None and self.pqc.shots is not None:
             return observed_shot_expval(observed, key, beta, self.theta, self.pqc.shots,
                                         self.pqc.noise, mitigate=self.pqc.mitigate)
-        return pqc_expval(key, beta, self.theta, shots=self.pqc.shots, noise=self.pqc.noise,
-                          mitigate=self.pqc.mitigate)
+        z = pqc_expval(key, beta, self.theta, shots=self.pqc.shots, noise=self.pqc.noise,
+                       mitigate=self.pqc.mitigate)
+        # stored: fused into the head's hidden layer, the circuit would run once per unit
+        return kept(z) if self.pqc.shots is None else z
 
     def measure(self, obs: jax.Array, key: jax.Array,
                 uniforms: jax.Array | None = None) -> jax.Array:

@@ -21,3 +21,22 @@ def stored(fn, again):
     trips = 1 + jnp.asarray(again).astype(jnp.int32)
     return lax.while_loop(lambda c: c[0] < trips, lambda c: (c[0] + 1, fn()),
                           (jnp.zeros((), jnp.int32), init))[1]
+
+
+@jax.custom_vjp
+def kept(x: jax.Array) -> jax.Array:
+    """``x`` computed once and stored (:func:`stored`), with the identity's derivative: for
+    a value many elements of its consumer read, e.g. a circuit's output repeated into a
+    dense layer, which XLA would otherwise recompute for each of them."""
+    return stored(lambda: x, jnp.isnan(x.ravel()[0]) if x.size else False)
+
+
+def _kept_fwd(x):
+    return kept(x), None
+
+
+def _kept_bwd(_, g):
+    return (g,)
+
+
+kept.defvjp(_kept_fwd, _kept_bwd)
