@@ -263,19 +263,19 @@ def _counts(key, n, p, u, store_u: bool):
     ``key``: the key of the extra BTRS rounds, one per trailing axis of ``p`` it has;
     ``store_u``: store ``u`` with the lanes (see :func:`_lanes_vmap`)."""
     rounds = (u.shape[0] - 1) // 2
+    # p (the circuit) and n stored once: fused, every kernel of the sampler below would
+    # recompute the circuit from its inputs. Uniforms are never negative: the loop runs
+    # once.
+    again = u.ravel()[0] < 0 if u.size else False
+    if store_u:
+        n, p, u = stored(lambda: (n, p, u), again)
+    else:
+        n, p = stored(lambda: (n, p), again)
     n = jnp.floor(n)
     invalid = ~((p >= 0.0) & (p <= 1.0)) | ~jnp.isfinite(n) | (n < 0)
     n = jnp.where(invalid, 0.0, n)
     flip = p > 0.5
     q = jnp.where(invalid, 0.0, jnp.where(flip, 1.0 - p, p))
-    # the lanes stored once: fused, every kernel of the sampler below would recompute p
-    # (the circuit) from its inputs (the paper circuit's trainer episode: 22 % faster, the
-    # same counts bit for bit). Uniforms are never negative: the loop runs once.
-    again = u.ravel()[0] < 0 if u.size else False
-    if store_u:
-        n, q, flip, invalid, u = stored(lambda: (n, q, flip, invalid, u), again)
-    else:
-        n, q, flip, invalid = stored(lambda: (n, q, flip, invalid), again)
     use_inv = n * q < 10.0
     # BTRS lanes see (n, q) = (1e4, 0.5) where inversion is used, so the constants are finite
     k_b = _btrs(_draw_fn(key, q.shape, q.dtype), u, rounds, jnp.where(use_inv, 1e4, n),
