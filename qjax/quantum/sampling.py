@@ -18,6 +18,10 @@ This sampler draws the same distribution with a fixed amount of work per lane:
   that runs only while some lane of the batch is still searching (zero iterations when
   no lane needs it).
 
+Under ``vmap``, one count per lane runs with the lanes as the arrays' last axis (a custom
+batching rule), so its kernels vectorise over the batch; the counts are those of each
+lane's own call, bit for bit.
+
 Accuracy is that of the float type (float32 by default), as for any sampler.
 Tests: ``tests/quantum/test_sampling.py`` (chi-square against the exact pmf of
 ``scipy.stats.binom`` for small and large ``n q``, both tails, ``p`` in {0, 1}, array ``n``).
@@ -301,12 +305,12 @@ def _lanes_vmap(axis_size, in_batched, key, n, p, u):
     # lane by lane): the same arithmetic per lane, so the same counts bit for bit, and the
     # extra rounds still draw from each lane's own key. The moved uniforms are stored:
     # fused, their reads (a strided gather from the rollout's block of noise) keep the
-    # kernels from vectorising. (The rollout's acting step: the 50-seed study's
-    # ``hybrid_ps`` trains in 15-16 s instead of 19.) Lanes that are arrays keep vmap's own
+    # kernels from vectorising. Lanes that are arrays (the update's) keep vmap's own
     # batching: moving their batch axis is a transpose, which changes how XLA fuses the
-    # circuit into the sampler and with it float rounding (measured: a parameter-shift
-    # training run diverged from the default batching's after 84 episodes).
-    if p.ndim > 1 if in_batched[2] else p.ndim > 0:
+    # circuit into the sampler and with it float rounding (a parameter-shift training run
+    # batched that way diverged from vmap's batching after 84 episodes).
+    lane_ndim = p.ndim - 1 if in_batched[2] else p.ndim
+    if lane_ndim > 0:
         return jax.vmap(_lanes_impl, tuple(0 if b else None for b in in_batched))(
             key, n, p, u), True
 
