@@ -37,6 +37,50 @@ from qjax.env import CartPoleState, reset, step
 from qjax.models import pqc_output_shape
 from qjax.quantum.sampling import binomial_uniforms
 
+#: Agents per XLA kernel in :func:`in_groups`.
+GROUP = 64
+
+
+def in_groups(fn):
+    """``fn`` (a function of arrays, one agent's), the same bit for bit under ``vmap`` in a
+    batch of any size: a batch of more than :data:`GROUP` agents runs as a loop over groups
+    of :data:`GROUP` (the last padded with copies of the first agent), each group vmapped.
+
+    XLA's CPU code picks how to compute a reduction from its shape, and so from the batch
+    size around it: the critic's value of one observation per agent (its last layer a
+    32-long dot product, which XLA turns into a multiply and a reduction) is a sequential
+    fused multiply-add for up to 127 agents and a 16-lane sum of products from 128 on
+    (measured; a 300-agent learning-rate grid then trained 3 agents differently from the
+    same agents in batches of 75, from episode 376 on). Inside the loop every group is a
+    batch of :data:`GROUP`, which rounds as every batch of up to 127 does."""
+    g = jax.custom_batching.custom_vmap(fn)
+
+    @g.def_vmap
+    def rule(axis_size, in_batched, *args):
+        batched = jax.vmap(fn, jax.tree.map(lambda b: 0 if b else None, in_batched))
+        if axis_size <= GROUP:
+            out = batched(*args)
+            return out, jax.tree.map(lambda _: True, out)
+        n_groups = -(-axis_size // GROUP)
+
+        def grouped(a):
+            pad = jnp.broadcast_to(a[:1], (n_groups * GROUP - axis_size,) + a.shape[1:])
+            return jnp.concatenate([a, pad]).reshape((n_groups, GROUP) + a.shape[1:])
+
+        leaves, tree = jax.tree.flatten(args)
+        flags = jax.tree.leaves(in_batched)
+        ins = [grouped(x) if b else None for x, b in zip(leaves, flags, strict=True)]
+
+        def body(xs):
+            full = [x if b else c for x, b, c in zip(xs, flags, leaves, strict=True)]
+            return batched(*jax.tree.unflatten(tree, full))
+
+        out = jax.tree.map(lambda o: o.reshape((n_groups * GROUP,) + o.shape[2:])[:axis_size],
+                           lax.map(body, ins))
+        return out, jax.tree.map(lambda _: True, out)
+
+    return g
+
 __all__ = ["ActorInputs", "CollectStages", "Collected", "CriticInputs", "EpisodeKeys",
            "Rollout", "Transition", "any_agent", "episode_keys", "keeps_pqc_estimates",
            "make_collect", "make_collect_stages", "make_rollout"]
@@ -300,8 +344,8 @@ def make_collect_stages(config: TrainConfig, actor, critic) -> CollectStages:
         weight = traj.valid.astype(traj.reward.dtype) / n_valid
 
         # RETURNS: R_T = V(s_T), then backwards (they need no other critic value)
-        v_final = critic.apply(state.critic_params, ro.final_obs,
-                               jax.random.fold_in(keys.critic_pqc, n_blocks))
+        v_final = in_groups(critic.apply)(state.critic_params, ro.final_obs,
+                                          jax.random.fold_in(keys.critic_pqc, n_blocks))
         returns = discounted_returns(traj.reward, traj.terminated, traj.valid, v_final,
                                      hp.gamma, length=t_end)
         returns = jnp.where(hp.normalize_returns > 0.5,

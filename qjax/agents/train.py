@@ -260,11 +260,12 @@ class Trainer(NamedTuple):
         layout: the update's :class:`~qjax.agents.state.BlockLayout`.
         packed: whether the update is packed (:func:`packs_update`).
         threaded_chunk: ``(n_episodes, threads) -> (states -> (states, metrics))``, the
-            same as ``chunk(n_episodes)`` bit for bit, for the per-agent (classical)
-            update: each episode's loop runs on ``threads`` shares of the batch's agent
+            same as ``chunk(n_episodes)`` bit for bit. For the per-agent (classical)
+            update, each episode's loop runs on ``threads`` shares of the batch's agent
             groups at once, one thread each (:func:`rollout_shares`), then the update on
-            the whole batch, one program per stage and episode. ``chunk`` itself for the
-            packed update, or for ``threads`` 1.
+            the whole batch, one program per stage and episode; for the packed (hybrid)
+            update, the whole chunk runs on each of :func:`packed_shares` at once, one
+            thread each. ``chunk`` itself for ``threads`` 1.
     """
 
     init: Callable
@@ -322,9 +323,15 @@ def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
         ro = jax.tree.map(lambda *x: jnp.concatenate(x), *shares)
         return fns.finish_update(states, ro)
 
+    @jax.jit
+    def joined(parts):
+        return jax.tree.map(lambda *x: jnp.concatenate(x), *parts)
+
     def threaded_chunk(n_episodes: int, threads: int):
-        if packed or threads <= 1:
+        if threads <= 1:
             return chunk(n_episodes)
+        if packed:
+            return functools.partial(_packed_shares, chunk(n_episodes), threads, split, joined)
 
         def run(states):
             n = jax.tree.leaves(states)[0].shape[0]
@@ -353,6 +360,28 @@ def rollout_shares(n: int, threads: int) -> list[tuple[int, int]]:
     g = rollout_group(n)
     groups = np.array_split(np.arange(n // g), min(threads, n // g))
     return [(int(c[0]) * g, (int(c[-1]) + 1) * g) for c in groups]
+
+
+def packed_shares(n: int, threads: int) -> list[tuple[int, int]]:
+    """The ``(start, stop)`` agent ranges a packed (hybrid) batch of ``n`` trains on at once
+    in ``Trainer.threaded_chunk``: at most ``threads`` contiguous shares of near-equal
+    size, none below :data:`PACKED_SHARE_MIN` agents (so one share, the whole batch, for
+    ``n < 2 * PACKED_SHARE_MIN``)."""
+    k = max(1, min(threads, n // PACKED_SHARE_MIN))
+    parts = np.array_split(np.arange(n), k)
+    return [(int(c[0]), int(c[-1]) + 1) for c in parts]
+
+
+def _packed_shares(run, threads: int, split, joined, states):
+    """``run`` (a packed chunk) on the :func:`packed_shares` of ``states``, one thread each,
+    joined back in order: each agent's result is its own (it does not depend on its batch)."""
+    n = jax.tree.leaves(states)[0].shape[0]
+    bounds = tuple(packed_shares(n, threads))
+    if len(bounds) == 1:
+        return run(states)
+    parts = list(_rollout_pool().map(lambda s: jax.block_until_ready(run(s)),
+                                     split(states, bounds)))
+    return joined(parts)
 
 
 def usable_cores() -> int:
@@ -489,14 +518,14 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
         stop: optional ``threading.Event``; once it is set, training raises
             :class:`TrainingStopped` after the current chunk (and its checkpoint): how a
             run on another thread is interrupted (:func:`qjax.parallel.train_concurrently`).
-        rollout_threads: threads the classical models' episode loops run on at once
-            (``Trainer.threaded_chunk``; the same results for any number; e.g.
-            :func:`usable_cores`). Off by default: concurrent runs
-            (:func:`qjax.parallel.train_concurrently`, what the CLIs do) already fill the
-            cores, and threads on top of them oversubscribe the cores; each share size and
-            compacted batch size is also its own program to compile (``python -m
-            benchmarks.floor`` times it against one thread). Unused with ``sharding`` and
-            by the hybrid models.
+        rollout_threads: threads the batch trains on at once (``Trainer.threaded_chunk``:
+            the classical models' episode loops on shares of the batch, the hybrid models'
+            whole chunks on shares of at least :data:`PACKED_SHARE_MIN` agents; the same
+            results for any number; e.g. :func:`usable_cores`). Off by default: concurrent
+            runs (:func:`qjax.parallel.train_concurrently`, what the CLIs do) already fill
+            the cores, and threads on top of them oversubscribe the cores; each share size
+            and compacted batch size is also its own program to compile (``python -m
+            benchmarks.floor`` times it against one thread). Unused with ``sharding``.
     Returns:
         :class:`EnsembleResult`.
     """
@@ -794,6 +823,11 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
 #: 25, 50 at 50), so a smaller batch saves little while each new size is one more program
 #: to compile (about 11 s for ``hybrid_ps`` from an empty cache). ``benchmarks/README.md``.
 PACKED_COMPACT_MIN = 12
+
+#: Fewest agents in each share of a packed batch split over threads
+#: (:func:`packed_shares`): twice :data:`PACKED_COMPACT_MIN`, below which a hybrid batch's
+#: step cost is flat, so a share of fewer would cost about what the whole batch does.
+PACKED_SHARE_MIN = 2 * PACKED_COMPACT_MIN
 
 
 def compaction_floor(config: TrainConfig, compact: bool | int = True) -> int | None:

@@ -442,6 +442,29 @@ def test_threaded_chunk_equals_chunk():
                         (two.actor_params, two.critic_params))
 
 
+def test_packed_threaded_chunk_equals_chunk():
+    """A hybrid (packed-update) batch split into shares trained on threads at once: the same
+    states, metrics, returns and parameters bit for bit as the one-program chunk, through
+    ``train`` with compaction too; a batch too small to split runs as one."""
+    from qjax.agents import init_batch, make_train
+    from qjax.agents.train import PACKED_SHARE_MIN, packed_shares
+
+    assert packed_shares(50, 2) == [(0, 25), (25, 50)]
+    assert packed_shares(2 * PACKED_SHARE_MIN - 1, 2) == [(0, 2 * PACKED_SHARE_MIN - 1)]
+    assert packed_shares(100, 3) == [(0, 34), (34, 67), (67, 100)]
+    cfg = TINY.replace(episode_seconds=2.0, episodes=6)
+    trainer = make_train(cfg)
+    state = init_batch([cfg] * 50, list(range(50)))
+    a, ma = trainer.chunk(2)(state)
+    b, mb = trainer.threaded_chunk(2, 2)(state)
+    assert _trees_equal((a, ma), (b, mb))
+    one = train(cfg, list(range(50)), progress=False, chunk_episodes=2, rollout_threads=1)
+    two = train(cfg, list(range(50)), progress=False, chunk_episodes=2, rollout_threads=2)
+    np.testing.assert_array_equal(one.returns, two.returns)
+    assert _trees_equal((one.actor_params, one.critic_params),
+                        (two.actor_params, two.critic_params))
+
+
 def test_gumbel_argmax_is_categorical():
     """The rollout acts by ``argmax(g_t + logits_t)`` with the Gumbel noise of a 50-step
     block drawn at once, ``g = gumbel(fold_in(k_act, b), (50, 2))``: exactly

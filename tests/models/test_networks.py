@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from qjax.agents.acting import in_groups
 from qjax.env import encode_beta
 from qjax.models import (
     MODEL_NAMES,
@@ -195,17 +196,20 @@ def test_ordered_sum_and_its_gradient(rows):
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_one_observation_does_not_depend_on_the_batch(name):
     """Actor and critic on one observation per agent, vmapped over agents with their own
-    parameters: the same outputs bit for bit in a batch of any size (the bootstrap value
-    V(s_T) and the rollout's logits). The classical critic's last layer on one observation
-    is a 256-long dot product, which XLA rounds differently in batches of up to 12
-    agents than of 25 unless it is a matrix product."""
+    parameters: the same outputs bit for bit in a batch of any size (the rollout's logits;
+    the bootstrap value V(s_T) as the trainer computes it, in groups of agents:
+    ``qjax.agents.acting.in_groups``). A critic's last layer on one observation is a dot
+    product, which XLA rounds differently at different batch sizes: the classical 256-long
+    one in batches of up to 12 agents and of 16 or more unless it is a matrix product (the
+    classical critic's own two rows), the hybrids' 32-long one below 128 agents and from
+    128 on, unless computed in groups; vmapped plainly, the hybrid critics fail here."""
     actor, critic = make_models(name)
-    obs = jax.random.normal(jax.random.key(0), (25, 4)) * 0.2
-    keys = jax.random.split(jax.random.key(1), 25)
+    obs = jax.random.normal(jax.random.key(0), (300, 4)) * 0.2
+    keys = jax.random.split(jax.random.key(1), 300)
     for module in (actor, critic):
         params = jax.vmap(lambda k, m=module: m.init(k, obs[0], k))(keys)
-        f = jax.jit(jax.vmap(module.apply))
+        f = jax.jit(jax.vmap(module.apply if module is actor else in_groups(module.apply)))
         full = np.asarray(f(params, obs, keys))
-        for n in (1, 2, 3, 5, 8, 12, 16):
+        for n in (1, 2, 12, 16, 65, 128):
             sub = jax.tree.map(lambda x, n=n: x[:n], params)
             np.testing.assert_array_equal(np.asarray(f(sub, obs[:n], keys[:n])), full[:n])
