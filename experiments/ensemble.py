@@ -5,13 +5,15 @@
     python -m experiments.ensemble --tune                # the hyperparameter procedure
 
 Each model's seeds train as vmapped, jitted batches of consecutive seeds
-(:func:`qjax.agents.train`, :func:`qjax.parallel.split_jobs`), all at once on ``--jobs``
-threads (default: the CPU cores; :func:`qjax.parallel.train_concurrently`). By default the
-classical model is two batches (its update is compute-bound, so two batches keep two cores
-busy) and each hybrid model one (their steps are overhead-bound: a second batch doubles the
-fixed cost per step); ``--split N`` makes every model N batches. The numbers do not depend
-on either flag, bit for bit (an agent's training does not depend on the agents that share
-its batch); a model trained as several batches keeps its checkpoints in
+(:func:`qjax.agents.train`, :func:`qjax.parallel.split_jobs`), all at once, each on its
+own thread (``--jobs N``: N at a time; :func:`qjax.parallel.train_concurrently`). By default
+the classical model is two batches (its update is compute-bound, so two batches keep two
+cores busy) and each hybrid model one, which trains on shares of its agents on the CPU
+cores' threads (``train(rollout_threads=)``: its steps are overhead-bound, so a share
+costs about what the batch does and a core that would idle once the other models are done
+runs a share); ``--split N`` makes every model N batches. The numbers do not depend on
+either flag, bit for bit (an agent's training does not depend on the agents that share its
+batch); a model trained as several batches keeps its checkpoints in
 ``<model>/part_<k>/``. Writes
 into ``--out`` (default ``runs/ensemble``): ``results.json`` (configs, per-seed returns and
 solve episodes, summary, the paper's numbers, the tuning record), ``returns_<model>.csv``,
@@ -38,6 +40,7 @@ from experiments import _cli
 from qjax import parallel, validate
 from qjax.agents import CheckpointError, TrainConfig, check_run_dir, train_batch
 from qjax.agents.checkpoint import CheckpointWarning, discard_run, run_status
+from qjax.agents.train import packs_update, usable_cores
 from qjax.env import paper_frequency
 from qjax.models import ANSATZ_NAMES, MODEL_NAMES
 from qjax.quantum.sampling import MAX_N
@@ -262,7 +265,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--jobs", type=_cli.positive_int("--jobs"), default=None,
                    help="models (with --split: parts) trained at once, each on its own "
-                        "thread (default: the CPU cores; results are the same for any "
+                        "thread (default: all of them; results are the same for any "
                         "value)")
     p.add_argument("--split", type=_cli.positive_int("--split"), default=None, metavar="N",
                    help="train each model as N batches of consecutive seeds, all at once on "
@@ -635,23 +638,26 @@ def train_at_once(configs: dict, seeds, split: dict, *, out: Path | None = None,
                   workers: int | None = None, **train_kwargs) -> dict:
     """Every model's seeds as ``split[model]`` batches of consecutive seeds, all batches at
     once on ``workers`` threads (:func:`qjax.parallel.train_concurrently`, the longest model's
-    first; a model's checkpoints in ``out/<model>`` or, several batches, ``out/<model>/part_<k>``):
-    each model's ``EnsembleResult`` (several batches joined, ``wall_time_s`` the longest
-    batch's)."""
+    first; ``workers`` None: every batch at once; a model's checkpoints in ``out/<model>``
+    or, several batches, ``out/<model>/part_<k>``; a hybrid model's batch on shares of its
+    agents on :func:`qjax.agents.train.usable_cores` threads): each model's
+    ``EnsembleResult`` (several batches joined, ``wall_time_s`` the longest batch's)."""
     order = sorted(configs, key=lambda m: LONGEST_FIRST.index(m))
     jobs = {}
     for m in order:
         d = None if out is None else Path(out) / m
+        kw = dict(train_kwargs)
+        if packs_update(configs[m]):
+            kw.setdefault("rollout_threads", usable_cores())
         if split[m] == 1:
-            jobs[m] = [dict(train_kwargs, config=configs[m], seeds=list(seeds), desc=m,
+            jobs[m] = [dict(kw, config=configs[m], seeds=list(seeds), desc=m,
                             **({} if d is None else {"out_dir": d}))]
         else:
-            jobs[m] = parallel.split_jobs(configs[m], seeds, parts=split[m], out_dir=d,
-                                          **train_kwargs)
+            jobs[m] = parallel.split_jobs(configs[m], seeds, parts=split[m], out_dir=d, **kw)
             for k, j in enumerate(jobs[m]):
                 j["desc"] = f"{m} part_{k}"
-    done = iter(parallel.train_concurrently([j for m in order for j in jobs[m]],
-                                            workers=workers))
+    every = [j for m in order for j in jobs[m]]
+    done = iter(parallel.train_concurrently(every, workers=workers or len(every)))
     results = {}
     for m in order:
         parts = [next(done) for _ in jobs[m]]
