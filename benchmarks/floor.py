@@ -247,17 +247,17 @@ def split_study(args, seeds: list[int], one_batch: dict) -> dict:
 
 
 def threaded_peer(args, seeds: list[int], alone: dict, rows: dict,
-                  clock: _CompileClock) -> dict:
-    """The classical model again with its episode loop on :func:`usable_cores` threads
-    (``train(rollout_threads=)``) against the first pass's one thread: both walls and
-    compile times (each pass compiles its own programs), the one-thread run's time over
-    the threaded one's without compilation, and whether the results are equal bit for
-    bit."""
+                  clock: _CompileClock, model: str = "classical") -> dict:
+    """``model`` again on :func:`usable_cores` threads (``train(rollout_threads=)``: the
+    classical model's episode loop on shares of its agent groups, a hybrid model's chunks
+    on shares of its agents) against the first pass's one thread: both walls and compile
+    times (each pass compiles its own programs), the one-thread run's time over the
+    threaded one's without compilation, and whether the results are equal bit for bit."""
     fresh_programs()
     c0 = clock.total
-    r = train(study_config("classical", args.episodes), seeds, progress=False,
+    r = train(study_config(model, args.episodes), seeds, progress=False,
               chunk_episodes=args.chunk, rollout_threads=usable_cores())
-    compile_s, ref, row = clock.total - c0, alone["classical"], rows["classical"]
+    compile_s, ref, row = clock.total - c0, alone[model], rows[model]
     return {"threads": usable_cores(), "wall_s": r.wall_time_s, "compile_s": compile_s,
             "one_thread_wall_s": ref.wall_time_s, "one_thread_compile_s": row["compile_s"],
             "speedup": (ref.wall_time_s - row["compile_s"]) / (r.wall_time_s - compile_s),
@@ -372,9 +372,21 @@ def grid_study(args, seeds: list[int], clock: _CompileClock) -> dict:
                                          seeds * len(points), **kw), clock)
     wide = _grid_run(lambda: train(base, list(range(len(points) * len(seeds))), **kw), clock)
     separate = [_grid_run(lambda c=c: train(c, seeds, **kw), clock) for c in points]
+    threaded = {}
+    if usable_cores() > 1:  # both again on the cores' threads (each its own programs)
+        kw_t = dict(kw, rollout_threads=usable_cores())
+        fresh_programs()
+        threaded["alone"] = _grid_run(lambda: train(base, seeds, **kw_t), clock)
+        threaded["grid"] = _grid_run(lambda: train_batch([c for c in points for _ in seeds],
+                                                         seeds * len(points), **kw_t), clock)
+        threaded["threads"] = usable_cores()
+        threaded["grid_over_alone"] = threaded["grid"]["wall_s"] / threaded["alone"]["wall_s"]
+        threaded["grid_over_alone_run"] = (threaded["grid"]["run_s"]
+                                           / threaded["alone"]["run_s"])
     return {"model": args.grid_model, "lr": list(GRID_LR), "seeds": len(seeds),
             "alone": alone, "grid": grid, "same_config": wide, "separate": separate,
             "separate_wall_s": sum(r["wall_s"] for r in separate),
+            "threaded": threaded,
             "grid_over_alone": grid["wall_s"] / alone["wall_s"],
             "grid_over_alone_run": grid["run_s"] / alone["run_s"],
             "steps_ratio": grid["useful_agent_steps"] / alone["useful_agent_steps"],
@@ -449,6 +461,16 @@ def main(argv=None) -> dict:
               f"{t['one_thread_wall_s']:.1f} s (compile {t['one_thread_compile_s']:.1f}): "
               f"{t['speedup']:.2f}x without compilation; results equal bit for bit: "
               f"{t['identical']}", flush=True)
+    hybrids = [m for m in results if m != "classical"]
+    if hybrids and usable_cores() > 1:
+        payload["hybrid_threads"] = ht = {m: threaded_peer(args, seeds, results, rows, clock, m)
+                                          for m in hybrids}
+        for m, t in ht.items():
+            print(f"[floor] {m} on shares of its agents on {t['threads']} threads: wall "
+                  f"{t['wall_s']:.1f} s (compile {t['compile_s']:.1f}), on one thread "
+                  f"{t['one_thread_wall_s']:.1f} s (compile {t['one_thread_compile_s']:.1f}): "
+                  f"{t['speedup']:.2f}x without compilation; results equal bit for bit: "
+                  f"{t['identical']}", flush=True)
     if args.split:
         payload["split"] = split_study(args, seeds, results)
         for m, r in payload["split"]["models"].items():
@@ -483,6 +505,14 @@ def main(argv=None) -> dict:
                   f"in {r['episodes_run']} episodes: {r['us_per_agent_step']:.2f} us per "
                   f"agent-step, {r['ms_per_batch_episode']:.1f} ms per batch episode",
                   flush=True)
+        if g["threaded"]:
+            t = g["threaded"]
+            print(f"[floor] grid on {t['threads']} threads: {t['grid']['wall_s']:.1f} s "
+                  f"(compile {t['grid']['compile_s']:.1f}), alone {t['alone']['wall_s']:.1f} s "
+                  f"(compile {t['alone']['compile_s']:.1f}): {t['grid_over_alone']:.2f}x "
+                  f"({t['grid_over_alone_run']:.2f}x without compilation); the grid on "
+                  f"threads over the 50-agent run on one: "
+                  f"{t['grid']['wall_s'] / g['alone']['wall_s']:.2f}x", flush=True)
         print(f"[floor] grid / alone {g['grid_over_alone']:.2f}x wall "
               f"({g['grid_over_alone_run']:.2f}x without compilation) for "
               f"{g['steps_ratio']:.2f}x the agent-steps; the grid's points one after another "
@@ -525,6 +555,14 @@ def markdown_table(payload: dict) -> str:
                     f"thread: {t['one_thread_compile_s']:.1f} s); without compilation the "
                     f"one-thread run takes **{t['speedup']:.2f}x** its time; every result "
                     f"equal bit for bit: {'yes' if t['identical'] else 'NO'}.")
+    for m, t in payload.get("hybrid_threads", {}).items():
+        rows.append(f"\n{m} again on shares of its agents on {t['threads']} threads at once "
+                    f"(`train(rollout_threads={t['threads']})`): **{t['wall_s']:.1f} s**, "
+                    f"{t['compile_s']:.1f} s of it compiling (one thread: "
+                    f"{t['one_thread_wall_s']:.1f} s, {t['one_thread_compile_s']:.1f} s "
+                    f"compiling); without compilation the one-thread run takes "
+                    f"**{t['speedup']:.2f}x** its time; every result equal bit for bit: "
+                    f"{'yes' if t['identical'] else 'NO'}.")
     if "concurrent" in payload:
         c = payload["concurrent"]
         several = ", ".join(f"{m} as {n}" for m, n in c.get("batches", {}).items() if n > 1)
@@ -572,6 +610,21 @@ def markdown_table(payload: dict) -> str:
             rows.append(f"| {label} | {r['agents']} | {r['wall_s']:.1f} | {r['compile_s']:.1f} "
                         f"| {r['useful_agent_steps']:.3g} | {r['episodes_run']} "
                         f"| {r['us_per_agent_step']:.2f} | {r['ms_per_batch_episode']:.1f} |")
+        t = g.get("threaded")
+        for key, label in (("alone", "the study's config"), ("grid", "the grid, one batch")):
+            if t:
+                r = t[key]
+                rows.append(f"| {label}, on {t['threads']} threads | {r['agents']} "
+                            f"| {r['wall_s']:.1f} | {r['compile_s']:.1f} "
+                            f"| {r['useful_agent_steps']:.3g} | {r['episodes_run']} "
+                            f"| {r['us_per_agent_step']:.2f} | {r['ms_per_batch_episode']:.1f} |")
+        if t:
+            rows.append(f"\nOn {t['threads']} threads (`train_batch(rollout_threads="
+                        f"{t['threads']})`, the batch's chunks on shares of its agents) the "
+                        f"grid takes **{t['grid']['wall_s'] / g['alone']['wall_s']:.2f}x** the "
+                        f"one-thread {g['seeds']}-agent run's wall time and "
+                        f"{t['grid_over_alone']:.2f}x the threaded one's "
+                        f"({t['grid_over_alone_run']:.2f}x without compilation).")
     if "transfer" in payload:
         t = payload["transfer"]
         rows.append(f"\nThe transfer study's training (`--transfer`; paper recipe, hybrid_ps, "
