@@ -442,6 +442,9 @@ def write_outputs(out: Path, results: dict, configs: dict, wall: dict, seeds,
     if several:
         table += (f"\nTrained as batches of consecutive seeds ({', '.join(several)}): the "
                   "same numbers as one batch.\n")
+    if len(lines) > 1:
+        table += ("\nWall time: each model's own training; the models train at once, "
+                  "sharing the cores (unless `--jobs 1`).\n")
     (out / "summary.md").write_text(table)
     with open(out / "summary.csv", "w", newline="") as f:
         w = csv.writer(f)
