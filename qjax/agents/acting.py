@@ -37,6 +37,11 @@ from qjax.env import CartPoleState, reset, step
 from qjax.models import pqc_output_shape
 from qjax.quantum.sampling import binomial_uniforms
 
+__all__ = ["ActorInputs", "CollectStages", "Collected", "CriticInputs", "EpisodeKeys",
+           "Rollout", "Transition", "any_agent", "episode_keys", "in_groups",
+           "keeps_pqc_estimates", "make_collect", "make_collect_stages", "make_rollout"]
+
+
 #: Agents per XLA kernel in :func:`in_groups`.
 GROUP = 64
 
@@ -81,9 +86,6 @@ def in_groups(fn):
 
     return g
 
-__all__ = ["ActorInputs", "CollectStages", "Collected", "CriticInputs", "EpisodeKeys",
-           "Rollout", "Transition", "any_agent", "episode_keys", "keeps_pqc_estimates",
-           "make_collect", "make_collect_stages", "make_rollout"]
 
 
 class EpisodeKeys(NamedTuple):

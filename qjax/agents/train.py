@@ -521,11 +521,12 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
         rollout_threads: threads the batch trains on at once (``Trainer.threaded_chunk``:
             the classical models' episode loops on shares of the batch, the hybrid models'
             whole chunks on shares of at least :data:`PACKED_SHARE_MIN` agents; the same
-            results for any number; e.g. :func:`usable_cores`). Off by default: concurrent
-            runs (:func:`qjax.parallel.train_concurrently`, what the CLIs do) already fill
-            the cores, and threads on top of them oversubscribe the cores; each share size
-            and compacted batch size is also its own program to compile (``python -m
-            benchmarks.floor`` times it against one thread). Unused with ``sharding``.
+            results for any number; e.g. :func:`usable_cores`). Off by default: runs side
+            by side (:func:`qjax.parallel.train_concurrently`) already fill the cores, and
+            threads on top of them oversubscribe the cores; each share size and compacted
+            batch size is also its own program to compile (``python -m benchmarks.floor``
+            times it against one thread). ``experiments.ensemble`` uses it for its hybrid
+            models. Unused with ``sharding``.
     Returns:
         :class:`EnsembleResult`.
     """
