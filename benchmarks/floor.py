@@ -281,10 +281,9 @@ def concurrent_study(args, seeds: list[int], alone: dict) -> dict:
     result equals the one-at-a-time run's."""
     fresh_programs()
     from experiments.ensemble import default_split, train_at_once
-    from qjax.parallel import default_workers
 
     split = default_split(alone, len(seeds))
-    workers = args.jobs or default_workers()
+    workers = args.jobs or sum(split[m] for m in alone)  # (the CLI's default: all at once)
     t0 = time.perf_counter()
     got = train_at_once({m: study_config(m, args.episodes) for m in alone}, seeds, split,
                         workers=workers, progress=False, chunk_episodes=args.chunk)
@@ -406,8 +405,8 @@ def main(argv=None) -> dict:
     p.add_argument("--models", nargs="+", default=list(MODEL_NAMES), choices=MODEL_NAMES)
     p.add_argument("--chunk", type=int, default=25)
     p.add_argument("--jobs", type=int, default=None,
-                   help="threads of the concurrent study pass (default: the CPU cores; 1: "
-                        "skip that pass)")
+                   help="threads of the concurrent study pass (default: every batch at "
+                        "once, as the ensemble CLI; 1: skip that pass)")
     p.add_argument("--split", type=int, default=0, metavar="N",
                    help="also train each model as N concurrent batches of its seeds and "
                         "compare its results' distribution with the one-batch run's")
