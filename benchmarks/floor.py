@@ -630,7 +630,8 @@ def markdown_table(payload: dict) -> str:
                     f"4096 shots, {t['seeds']} seeds per f_train), one f_train after another "
                     f"({t['one_after_another_s']:.0f} s in all):\n")
         rows += _model_rows("f_train", t["rows"])
-        rows.append(f"\nThe transfer study the CLI's way, from scratch: training "
+        rows.append(f"\nThe transfer study the CLI's way, into a fresh directory (the compiled "
+                    f"programs from the persistent cache where it holds them): training "
                     f"{t['train_s']:.0f} s (the ensembles at once), inference "
                     f"{t['inference_s']:.0f} s, **{t['total_s']:.0f} s** in all.")
     return "\n".join(rows)

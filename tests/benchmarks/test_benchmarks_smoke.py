@@ -145,7 +145,7 @@ def test_floor_quick(tmp_path):
         parts = r["compile_s"] + r["rollout_s"] + r["update_s"] + r["host_s"]
         assert parts >= 0.99 * r["wall_s"]  # the split covers the whole wall time
     assert t["total_s"] == pytest.approx(t["train_s"] + t["inference_s"])
-    assert "The transfer study the CLI's way, from scratch" in floor.markdown_table(doc)
+    assert "The transfer study the CLI's way, into a fresh directory" in floor.markdown_table(doc)
     assert doc["concurrent"]["identical"] is True  # the models at once: the same results
     from qjax.agents.train import usable_cores
 
