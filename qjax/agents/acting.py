@@ -35,6 +35,7 @@ from qjax.agents.losses import discounted_returns, normalize_over_valid, policy_
 from qjax.agents.state import BlockLayout, TrainState
 from qjax.env import CartPoleState, reset, step
 from qjax.models import pqc_output_shape
+from qjax.parallel import pad_batch, trim
 from qjax.quantum.sampling import binomial_uniforms
 
 __all__ = ["ActorInputs", "CollectStages", "Collected", "CriticInputs", "EpisodeKeys",
@@ -49,7 +50,7 @@ GROUP = 64
 def in_groups(fn):
     """``fn`` (a function of arrays, one agent's), the same bit for bit under ``vmap`` in a
     batch of any size: a batch of more than :data:`GROUP` agents runs as a loop over groups
-    of :data:`GROUP` (the last padded with copies of the first agent), each group vmapped.
+    of :data:`GROUP` (the last padded, :func:`qjax.parallel.pad_batch`), each group vmapped.
 
     XLA's CPU code picks how to compute a reduction from its shape, and so from the batch
     size around it: the critic's value of one observation per agent (its last layer a
@@ -66,22 +67,18 @@ def in_groups(fn):
         if axis_size <= GROUP:
             out = batched(*args)
             return out, jax.tree.map(lambda _: True, out)
-        n_groups = -(-axis_size // GROUP)
-
-        def grouped(a):
-            pad = jnp.broadcast_to(a[:1], (n_groups * GROUP - axis_size,) + a.shape[1:])
-            return jnp.concatenate([a, pad]).reshape((n_groups, GROUP) + a.shape[1:])
-
         leaves, tree = jax.tree.flatten(args)
         flags = jax.tree.leaves(in_batched)
-        ins = [grouped(x) if b else None for x, b in zip(leaves, flags, strict=True)]
+        padded, _ = pad_batch([x for x, b in zip(leaves, flags, strict=True) if b], GROUP)
+        groups = [x.reshape((-1, GROUP) + x.shape[1:]) for x in padded]
 
         def body(xs):
-            full = [x if b else c for x, b, c in zip(xs, flags, leaves, strict=True)]
-            return batched(*jax.tree.unflatten(tree, full))
+            rows = iter(xs)
+            return batched(*jax.tree.unflatten(
+                tree, [next(rows) if b else x for x, b in zip(leaves, flags, strict=True)]))
 
-        out = jax.tree.map(lambda o: o.reshape((n_groups * GROUP,) + o.shape[2:])[:axis_size],
-                           lax.map(body, ins))
+        out = jax.tree.map(lambda o: o.reshape((-1,) + o.shape[2:]), lax.map(body, groups))
+        out = trim(out, axis_size)
         return out, jax.tree.map(lambda _: True, out)
 
     return g

@@ -320,12 +320,9 @@ def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
 
     @jax.jit
     def finish_update(states, shares):
-        ro = jax.tree.map(lambda *x: jnp.concatenate(x), *shares)
-        return fns.finish_update(states, ro)
+        return fns.finish_update(states, _joined(shares))
 
-    @jax.jit
-    def joined(parts):
-        return jax.tree.map(lambda *x: jnp.concatenate(x), *parts)
+    joined = jax.jit(_joined)
 
     def threaded_chunk(n_episodes: int, threads: int):
         if threads <= 1:
@@ -360,6 +357,11 @@ def rollout_shares(n: int, threads: int) -> list[tuple[int, int]]:
     g = rollout_group(n)
     groups = np.array_split(np.arange(n // g), min(threads, n // g))
     return [(int(c[0]) * g, (int(c[-1]) + 1) * g) for c in groups]
+
+
+def _joined(parts):
+    """The batches ``parts`` (pytrees, agent axis leading) concatenated in order."""
+    return jax.tree.map(lambda *x: jnp.concatenate(x), *parts)
 
 
 def packed_shares(n: int, threads: int) -> list[tuple[int, int]]:
