@@ -29,11 +29,13 @@ actions, no updates), so its returns stay observable until the batch stops.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import math
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
@@ -265,7 +267,14 @@ class Trainer(NamedTuple):
             groups at once, one thread each (:func:`rollout_shares`), then the update on
             the whole batch, one program per stage and episode; for the packed (hybrid)
             update, the whole chunk runs on each of :func:`packed_shares` at once, one
-            thread each. ``chunk`` itself for ``threads`` 1.
+            thread each. With one share (``threads`` 1), the :attr:`compiled_chunk` of
+            the batch.
+        compiled_chunk: ``(n_episodes, states) -> compiled chunk``: ``chunk(n_episodes)``
+            compiled ahead of time for the shapes of ``states`` (a batch of that size),
+            once per size; thread-safe (a second caller waits for the first's compile),
+            so a size can be compiled on another thread before it is needed.
+        shares: ``(n, threads) -> [(start, stop), ...]``, the agent ranges
+            ``threaded_chunk`` runs a batch of ``n`` on (one range: one program).
     """
 
     init: Callable
@@ -275,6 +284,8 @@ class Trainer(NamedTuple):
     layout: BlockLayout
     packed: bool
     threaded_chunk: Callable
+    compiled_chunk: Callable
+    shares: Callable
 
 
 def make_train(config: TrainConfig, options: UpdateOptions | None = None) -> Trainer:
@@ -323,18 +334,46 @@ def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
         return fns.finish_update(states, _joined(shares))
 
     joined = jax.jit(_joined)
+    programs: dict[tuple[int, int], Any] = {}  # (episodes, batch size) -> Future
+    programs_lock = threading.Lock()
+
+    def compiled_chunk(n_episodes: int, states):
+        key = (n_episodes, jax.tree.leaves(states)[0].shape[0])
+        with programs_lock:
+            program = programs.get(key)
+            owner = program is None
+            if owner:
+                program = programs[key] = concurrent.futures.Future()
+        if owner:
+            try:
+                program.set_result(chunk(n_episodes).lower(states).compile())
+            except BaseException as e:  # (the next caller compiles again)
+                with programs_lock:
+                    del programs[key]
+                program.set_exception(e)
+                raise
+        return program.result()
+
+    def run_compiled(n_episodes: int, states):
+        return compiled_chunk(n_episodes, states)(states)
+
+    def shares(n: int, threads: int) -> list[tuple[int, int]]:
+        if threads <= 1:
+            return [(0, n)]
+        return packed_shares(n, threads) if packed else rollout_shares(n, threads)
 
     def threaded_chunk(n_episodes: int, threads: int):
+        one = functools.partial(run_compiled, n_episodes)
         if threads <= 1:
-            return chunk(n_episodes)
+            return one
         if packed:
-            return functools.partial(_packed_shares, chunk(n_episodes), threads, split, joined)
+            return functools.partial(_packed_shares, one, threads, split, joined)
 
         def run(states):
             n = jax.tree.leaves(states)[0].shape[0]
             g, bounds = rollout_group(n), tuple(rollout_shares(n, threads))
             if len(bounds) == 1:
-                return chunk(n_episodes)(states)
+                return one(states)
             pool, metrics = _rollout_pool(), []
             for _ in range(n_episodes):
                 shares = list(pool.map(
@@ -347,7 +386,8 @@ def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
 
     return Trainer(init=jax.jit(jax.vmap(fns.init_state)), collect=jax.jit(collect),
                    episode=jax.jit(episode), chunk=chunk, layout=BlockLayout.of(static),
-                   packed=packed, threaded_chunk=threaded_chunk)
+                   packed=packed, threaded_chunk=threaded_chunk,
+                   compiled_chunk=compiled_chunk, shares=shares)
 
 
 def rollout_shares(n: int, threads: int) -> list[tuple[int, int]]:
@@ -394,9 +434,8 @@ def usable_cores() -> int:
 
 @functools.lru_cache(maxsize=1)
 def _rollout_pool():
-    from concurrent.futures import ThreadPoolExecutor
-
-    return ThreadPoolExecutor(max_workers=usable_cores(), thread_name_prefix="qjax-rollout")
+    return concurrent.futures.ThreadPoolExecutor(max_workers=usable_cores(),
+                                                 thread_name_prefix="qjax-rollout")
 
 
 def init_batch(configs: Sequence[TrainConfig], seeds: Sequence[int]) -> TrainState:
@@ -659,8 +698,6 @@ class _Saver:
         self._pool = None
 
     def save(self, state, record: _Record, saved, final: bool) -> np.ndarray:
-        import concurrent.futures
-
         solved_ep = np.asarray(state.solved_episode)
         to_save = ((solved_ep >= 0) | final) & ~saved
         saved = saved | to_save
@@ -749,6 +786,7 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
     members, size = np.arange(n), max(n, MIN_BATCH)
     chunk_s = 0.0
     saver = _Saver(out_dir, configs, seeds) if out_dir is not None else None
+    ahead: dict[int, Any] = {}  # batch size -> its program compiling on a spare core
     try:
         while done < n_episodes and not solved.all():
             m = min(chunk_episodes, n_episodes - done)
@@ -757,6 +795,11 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
             if smaller < size:
                 # drop solved agents: a smaller batch (recompiles once per halving)
                 size, members = smaller, active
+            nxt = _next_size(trainer, size, floor, threads)
+            if nxt is not None and nxt not in ahead and done + m < n_episodes:
+                ahead[nxt] = _compile_pool().submit(
+                    trainer.compiled_chunk, min(chunk_episodes, n_episodes - done - m),
+                    _take(state, np.arange(nxt)))  # (only its shapes matter)
             t_chunk = time.perf_counter()
             state, metrics, rows = _run_chunk(trainer.threaded_chunk(m, threads), state,
                                               members, size, n)
@@ -775,6 +818,9 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
     finally:
         if saver is not None:  # (on an error too: the queued save lands first)
             saver.close()
+    # a compile left running would take a core from the caller (its error, if any, is
+    # raised where its program is needed)
+    concurrent.futures.wait(list(ahead.values()))
     bar.close()
     jax.block_until_ready(state)
     return EnsembleResult(
@@ -783,6 +829,26 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
         actor_params=state.actor_params, critic_params=state.critic_params,
         episodes_run=done, wall_time_s=time.perf_counter() - t0, state=state,
         diagnostics=record.diag, chunk_time_s=chunk_s)
+
+
+def _next_size(trainer: Trainer, size: int, floor, threads: int) -> int | None:
+    """The batch size whose chunk :func:`train_batch` compiles ahead, on a background
+    thread, while it trains on ``size`` agents: compaction's next halving, when a chunk on
+    ``size`` agents leaves cores idle (one program on fewer than ``threads`` threads) and
+    the next size would run as one program too; else None. Compaction then finds its
+    program ready (the same program it would compile itself)."""
+    nxt = size // 2
+    if (threads <= 1 or floor is None or nxt < max(floor, MIN_BATCH)
+            or len(trainer.shares(size, threads)) > 1
+            or len(trainer.shares(nxt, threads)) > 1):
+        return None
+    return nxt
+
+
+@functools.lru_cache(maxsize=1)
+def _compile_pool():
+    return concurrent.futures.ThreadPoolExecutor(max_workers=1,
+                                                 thread_name_prefix="qjax-compile")
 
 
 def default_cache_dir() -> str:

@@ -1,6 +1,7 @@
 """Vmapped training: freezing, reproducibility, batch independence, resume, learning,
 parameter-shift gradients of the actor loss, and bad input."""
 
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -88,20 +89,40 @@ def test_reproducible_and_batch_independent(tiny_run):
 
 @pytest.mark.parametrize("model,ansatz", [("hybrid_exact", "paper"), ("hybrid_ps", "paper"),
                                           ("hybrid_exact", "skolik:2")])
-def test_compaction_does_not_change_results(model, ansatz):
+def test_compaction_does_not_change_results(model, ansatz, monkeypatch):
     """Continuing on a shrinking batch of only the unsolved agents (several halvings,
     agents solving between them) gives every agent its own uncompacted result, bit for
-    bit: episodes, solve episodes and parameters."""
+    bit: episodes, solve episodes and parameters; also with a spare thread, on which each
+    next halving's program compiles ahead (compaction then runs those programs)."""
     seeds = list(range(32, 48))  # (a set where solve episodes are varied: a precondition)
     cfg = TINY.replace(episode_seconds=0.3, model=model, ansatz=ansatz)  # 15 steps
     full = train(cfg, seeds, progress=False, chunk_episodes=2, compact=False)
     small = train(cfg, seeds, progress=False, chunk_episodes=2, compact=2)  # to 2 agents
     se = full.solved_episode
     assert (se >= 0).sum() >= 8 and len(set(se[se >= 0].tolist())) >= 4, se  # compacts
-    np.testing.assert_array_equal(small.returns, full.returns)
-    np.testing.assert_array_equal(small.solved_episode, full.solved_episode)
-    assert _trees_equal((small.actor_params, small.critic_params),
-                        (full.actor_params, full.critic_params))
+    train_mod = sys.modules["qjax.agents.train"]
+    pool, ran, ahead = train_mod._compile_pool(), [], []
+    run_chunk = train_mod._run_chunk
+
+    class Recording:
+        def submit(self, fn, m, like):
+            ahead.append(jax.tree.leaves(like)[0].shape[0])
+            return pool.submit(fn, m, like)
+
+    def recorded(chunk, state, members, size, n):
+        ran.append(size)
+        return run_chunk(chunk, state, members, size, n)
+
+    monkeypatch.setattr(train_mod, "_compile_pool", Recording)
+    monkeypatch.setattr(train_mod, "_run_chunk", recorded)
+    spare = train(cfg, seeds, progress=False, chunk_episodes=2, compact=2,
+                  rollout_threads=2)
+    assert len(set(ran)) >= 2 and set(ran) - {ran[0]} <= set(ahead), (ran, ahead)
+    for run in (small, spare):
+        np.testing.assert_array_equal(run.returns, full.returns)
+        np.testing.assert_array_equal(run.solved_episode, full.solved_episode)
+        assert _trees_equal((run.actor_params, run.critic_params),
+                            (full.actor_params, full.critic_params))
     # distinct seeds end with distinct parameters
     rows = np.concatenate([np.asarray(x).reshape(len(seeds), -1)
                            for x in jax.tree.leaves(small.actor_params)], axis=1)
