@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qjax.quantum._stored import kept
 from qjax.quantum.circuit import sincos
 
 _S2 = 2 ** -0.5
@@ -213,6 +214,30 @@ def _gate_2q(amps, op, sc):
             for k, a in enumerate(amps)]
 
 
+#: Largest expression tree (in merged single-qubit gates, per amplitude) :func:`amplitudes`
+#: lets grow before it stores the list (:func:`_stored_amplitudes`). XLA fuses the list
+#: into kernels that recompute, per batch element, every value they read instead of
+#: keeping it; once rotations and entanglers alternate, each amplitude reads all earlier
+#: ones, and that work grows exponentially with the depth: ``skolik:2`` and ``skolik:3``
+#: (trees of 255 and 4095) ran 100-1000x slower than stored (``python -m
+#: benchmarks.circuit_import_speed``, its ``stored`` rows). Shallow circuits (the random
+#: 2-qubit ones there: 15-31) never store, and their single fused loop stays fastest.
+STORE_TREE_SIZE = 64
+
+
+def _stored_amplitudes(amps):
+    """The amplitude list with its arrays stored (:func:`~qjax.quantum._stored.kept`): the
+    gates after it read them from memory instead of recomputing them."""
+    at = [(k, j) for k, a in enumerate(amps) for j in (0, 1) if not isinstance(a[j], float)]
+    if not at:
+        return amps
+    values = kept([amps[k][j] for k, j in at])
+    out = [list(a) for a in amps]
+    for (k, j), v in zip(at, values):
+        out[k][j] = v
+    return [tuple(a) for a in out]
+
+
 def amplitudes(circuit, sc):
     """The final state of an ideal circuit from ``|0...0>`` as its amplitude list (above),
     from its ops' half-angle sines ``sc`` (:func:`_half_sincos`).
@@ -221,15 +246,28 @@ def amplitudes(circuit, sc):
     batch element where an angle is variable, folded at trace time where none is) and
     applied when a two-qubit gate needs that qubit or at the end; pending Z rotations pass
     CZ and RZZ (both diagonal), and those left at the end are dropped (they change phases,
-    not probabilities): the amplitudes are exact up to those final phases."""
+    not probabilities): the amplitudes are exact up to those final phases. The list is
+    stored before a merged rotation would grow an amplitude's expression tree beyond
+    :data:`STORE_TREE_SIZE`."""
     n = circuit.n_qubits
     amps = [(0.0, 0.0)] * (2 ** n)
     amps[0] = (1.0, 0.0)
     pending = [None] * n
+    # per amplitude: its expression tree's size since the list was last stored
+    size = [0] * (2 ** n)
 
     def flush(amps, q):
+        nonlocal size
         quat, pending[q] = pending[q], None
-        return amps if quat is None else _gate_1q(amps, q, quat)
+        if quat is None:
+            return amps
+        bit = 1 << q
+        grown = [size[k] + size[k ^ bit] + 1 for k in range(2 ** n)]
+        if max(grown) > STORE_TREE_SIZE:
+            amps = _stored_amplitudes(amps)
+            grown = [1] * (2 ** n)
+        size = grown
+        return _gate_1q(amps, q, quat)
 
     for op, t in zip(circuit.ops, sc):
         if len(op.qubits) == 1:
@@ -241,6 +279,9 @@ def amplitudes(circuit, sc):
                     and _is_z_rotation(pending[q])):
                 amps = flush(amps, q)
         amps = _gate_2q(amps, op, t)
+        if op.kind == "cx":
+            ba, bb = (1 << q for q in op.qubits)
+            size = [size[k ^ bb] if k & ba else size[k] for k in range(2 ** n)]
     for q in range(n):
         if pending[q] is not None and not _is_z_rotation(pending[q]):
             amps = flush(amps, q)

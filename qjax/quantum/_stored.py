@@ -24,11 +24,13 @@ def stored(fn, again):
 
 
 @jax.custom_vjp
-def kept(x: jax.Array) -> jax.Array:
-    """``x`` computed once and stored (:func:`stored`), with the identity's derivative: for
-    a value many elements of its consumer read, e.g. a circuit's output repeated into a
-    dense layer, which XLA would otherwise recompute for each of them."""
-    return stored(lambda: x, jnp.isnan(x.ravel()[0]) if x.size else False)
+def kept(x):
+    """``x`` (an array or a pytree of arrays) computed once and stored (:func:`stored`),
+    with the identity's derivative: for a value many elements of its consumer read, e.g. a
+    circuit's output repeated into a dense layer, which XLA would otherwise recompute for
+    each of them."""
+    first = next((a for a in jax.tree.leaves(x) if a.size), None)
+    return stored(lambda: x, False if first is None else jnp.isnan(first.ravel()[0]))
 
 
 def _kept_fwd(x):

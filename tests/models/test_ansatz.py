@@ -202,3 +202,29 @@ def test_trainer_runs_parameter_shift_on_a_multi_output_ansatz():
     z = np.asarray(ro.traj.pqc_out)[np.asarray(ro.traj.valid)]
     assert z.shape[1] == 2 and z.shape[0] >= 1
     np.testing.assert_allclose(np.round(z * 64) / 64, z, atol=1e-6)
+
+
+def test_deep_circuits_store_their_amplitude_list(monkeypatch):
+    """Alternating rotations and entanglers grow each amplitude's expression tree
+    exponentially; past ``STORE_TREE_SIZE`` the exact path stores the list (a loop XLA
+    cannot fuse into its readers, one per store) and its ``<Z_i>`` stay those of the
+    per-gate statevector, at the trainer's batch (agents under ``vmap``); circuits
+    without entanglers store nothing."""
+    from qjax.quantum import _simulate as sim
+    from qjax.quantum._circuit_ops import _tensor_outputs
+
+    def loops(f, *args):  # in its jaxpr, nested ones included (traced anew)
+        jax.clear_caches()
+        return str(jax.make_jaxpr(f)(*args)).count("while[")
+
+    for name, stores in (("skolik:2", True), ("skolik:3", True), ("hsiao:3", False)):
+        c = make_ansatz(name).circuit
+        x = jax.random.uniform(jax.random.key(0), (50, 1, c.n_inputs), minval=-1, maxval=1)
+        w = jax.random.normal(jax.random.key(1), (50, c.n_weights))
+        f = jax.vmap(c.expval)
+        with monkeypatch.context() as m:
+            m.setattr(sim, "STORE_TREE_SIZE", 10 ** 9)
+            unstored = loops(f, x, w)
+        assert (loops(f, x, w) > unstored) == stores, name
+        want = jax.vmap(lambda x, w, c=c: _tensor_outputs(c, (), x, w))(x, w)
+        np.testing.assert_allclose(np.asarray(f(x, w)), np.asarray(want), atol=3e-6)
