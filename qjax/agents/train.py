@@ -566,7 +566,9 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             by side (:func:`qjax.parallel.train_concurrently`) already fill the cores, and
             threads on top of them oversubscribe the cores; each share size and compacted
             batch size is also its own program to compile (``python -m benchmarks.floor``
-            times it against one thread). ``experiments.ensemble`` uses it for its hybrid
+            times it against one thread). While a chunk runs as one program on fewer
+            threads than this, compaction's next batch size compiles ahead on a background
+            thread (:func:`_next_size`). ``experiments.ensemble`` uses it for its hybrid
             models. Unused with ``sharding``.
     Returns:
         :class:`EnsembleResult`.
