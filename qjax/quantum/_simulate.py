@@ -219,9 +219,9 @@ def _gate_2q(amps, op, sc):
 #: into kernels that recompute, per batch element, every value they read instead of
 #: keeping it; once rotations and entanglers alternate, each amplitude reads all earlier
 #: ones, and that work grows exponentially with the depth: ``skolik:2`` and ``skolik:3``
-#: (trees of 255 and 4095) ran 100-1000x slower than stored (``python -m
-#: benchmarks.circuit_import_speed``, its ``stored`` rows). Shallow circuits (the random
-#: 2-qubit ones there: 15-31) never store, and their single fused loop stays fastest.
+#: (trees of 255 and 4095) ran 100-1000x slower than stored (docs/circuits.md). Shallow
+#: circuits (the random 2-qubit ones of ``python -m benchmarks.circuit_import_speed``:
+#: 15-31) never store, and their single fused loop stays fastest.
 STORE_TREE_SIZE = 64
 
 
