@@ -13,10 +13,11 @@ every qubit for a batch of inputs at one weight vector. Columns: ``qjax``:
 weight ``theta``) vs ``jax.jit(qjax.quantum.expval)``. Both peers of a row are timed in
 the same process (medians of repeated blocking calls, after compilation), so the ratios
 survive a loaded machine; absolute rates do not. ``gradient``: for ``skolik:2/3/4``, the
-weight gradient of a loss of every ``<Z_i>`` at the batch the trainer's update runs
-(50 agents x 50 steps) under ``jax.jit``: the 1024-shot parameter-shift rule
-(``Circuit.shot_expval``: a pair of circuits on fresh shots per variable angle) vs
-autodiff of ``Circuit.expval``; first call (compilation) and median per call of each.
+gradient of a loss of every ``<Z_i>`` in the weights and a scale of the inputs (the
+presets' trainable input scaling) at the batch the trainer's update runs (50 agents x 50
+steps) under ``jax.jit``: the 1024-shot parameter-shift rule (``Circuit.shot_expval``: a
+pair of circuits on fresh shots per variable angle) vs autodiff of ``Circuit.expval``;
+first call (compilation) and median per call of each.
 """
 
 from __future__ import annotations
@@ -123,7 +124,8 @@ def main(argv=None) -> dict:
           f"{fmt_rate(paper['closed_form'])}, ratio {paper['ratio']:.2f}x")
     grad_batch = 100 if args.quick else 2500
     grads = gradient_rows(grad_batch, repeats, PS_PRESETS[:1] if args.quick else PS_PRESETS)
-    print(f"weight gradient at batch {grad_batch}: 1024-shot parameter shift vs exact autodiff")
+    print(f"gradient (weights, input scale) at batch {grad_batch}: 1024-shot parameter shift "
+          "vs exact autodiff")
     for g in grads:
         print(f"  {g['ansatz']} ({g['shift_pairs']} shift pairs): parameter shift "
               f"{g['ps_ms']:.1f} ms (first call {g['ps_first_call_s']:.1f} s), exact "
@@ -167,8 +169,9 @@ def markdown_table(doc: dict) -> str:
               f"{fmt_rate(p['from_qiskit'])} against the closed form `expval`'s "
               f"{fmt_rate(p['closed_form'])} (**{p['ratio']:.2f}x**)."), ""]
     g = doc["gradient"]
-    lines += [(f"Weight gradient at batch {g['batch']} (50 agents x 50 steps, the update's), "
-              f"{g['shots']}-shot parameter shift against autodiff of the exact path:"), "",
+    lines += [(f"Gradient in the weights and the input scale at batch {g['batch']} (50 agents "
+              f"x 50 steps, the update's), {g['shots']}-shot parameter shift against autodiff "
+              "of the exact path:"), "",
               ("| ansatz | shift pairs | parameter shift ms | first call s | exact ms | "
               "first call s | ratio |"), "|---|---:|---:|---:|---:|---:|---:|"]
     for r in g["rows"]:
@@ -183,8 +186,8 @@ PS_SHOTS = 1024
 
 
 def gradient_rows(batch, repeats, presets):
-    """Per preset: the parameter-shift and the exact weight gradient, first call and
-    median per call (ms), and their ratio."""
+    """Per preset: the parameter-shift and the exact gradient of the weights and an input
+    scale, first call and median per call (ms), and their ratio."""
     return [_gradient_row(spec, batch, repeats) for spec in presets]
 
 
@@ -197,15 +200,20 @@ def _gradient_row(spec, batch, repeats):
     w = jnp.asarray(rng.uniform(-1, 1, c.n_weights), jnp.float32)
     scale = jnp.arange(1, c.n_qubits + 1, dtype=jnp.float32)
     key = jax.random.key(0)
+    lam = jnp.ones((c.n_inputs,), jnp.float32)
+    # the inputs through a trainable scale, as the presets' "scaled" feature map feeds them
+    # in training: their angles carry a derivative, so parameter shift shifts every angle
     fns = {"ps": jax.jit(jax.grad(
-               lambda w: jnp.sum(c.shot_expval(key, x, w, PS_SHOTS) * scale))),
-           "exact": jax.jit(jax.grad(lambda w: jnp.sum(c.expval(x, w) * scale)))}
+               lambda w, lam: jnp.sum(c.shot_expval(key, lam * x, w, PS_SHOTS) * scale),
+               argnums=(0, 1))),
+           "exact": jax.jit(jax.grad(lambda w, lam: jnp.sum(c.expval(lam * x, w) * scale),
+                                     argnums=(0, 1)))}
     row = {"ansatz": spec, "qubits": c.n_qubits, "shift_pairs": c.n_variable_angles}
     for name, f in fns.items():
         t0 = time.perf_counter()
-        jax.block_until_ready(f(w))
+        jax.block_until_ready(f(w, lam))
         row[f"{name}_first_call_s"] = time.perf_counter() - t0
-        row[f"{name}_ms"] = 1e3 * time_call(lambda f=f: jax.block_until_ready(f(w)),
+        row[f"{name}_ms"] = 1e3 * time_call(lambda f=f: jax.block_until_ready(f(w, lam)),
                                             repeats=repeats, warmup=0).median
     row["ratio"] = row["ps_ms"] / row["exact_ms"]
     return row

@@ -14,6 +14,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 
 from qjax import validate
 from qjax.quantum import _simulate as sim
@@ -245,21 +246,42 @@ def _estimate(circuit, A, noise, pairs, shots, key):
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3))
-def shifted(circuit, noise, pairs, shots, A, key):
+def shifted(circuit, noise, pairs, shots, A, key, xf):
     """:func:`_estimate` (shots) or :func:`outputs` (``shots=None``) whose VJP in ``A`` is
-    the parameter-shift rule, each shifted pair on fresh shots."""
+    the parameter-shift rule, each shifted pair on fresh shots. ``xf``: the inputs ``A``'s
+    input rows were made from; when they carry no derivative (a feature map without
+    trainable parameters), the rule shifts only the weights' angles."""
+    del xf
     return _estimate(circuit, A, noise, pairs, shots, key)
 
 
-def _shifted_fwd(circuit, noise, pairs, shots, A, key):
-    return _estimate(circuit, A, noise, pairs, shots, key), (A, key)
+def shifted_rows(circuit, inputs_perturbed: bool) -> np.ndarray:
+    """The rows of ``A`` the parameter-shift rule shifts: every variable angle's, or only
+    the weights' when the inputs carry no derivative."""
+    if inputs_perturbed:
+        return np.arange(len(_variable(circuit)))
+    return np.array([o for o, a in enumerate(_variable(circuit)) if a.source != "input"],
+                    dtype=np.int32)
 
 
-def _shifted_bwd(circuit, noise, pairs, shots, res, g):
-    A, key = res
+def _value(primal):
+    """A ``custom_vjp`` argument's value (``symbolic_zeros``: a ``CustomVJPPrimal``, or None
+    for an empty pytree such as ``key=None``)."""
+    return primal if primal is None else primal.value
+
+
+def _shifted_fwd(circuit, noise, pairs, shots, A, key, xf):
+    A, key = _value(A), _value(key)
+    rows = shifted_rows(circuit, xf.perturbed)
+    return _estimate(circuit, A, noise, pairs, shots, key), (A, key, jnp.asarray(rows))
+
+
+def _shift_cotangent(circuit, noise, pairs, shots, A, key, rows, g):
+    """The parameter-shift cotangent of ``A (P, B)`` for output cotangent ``g``; only the
+    ``rows`` angles are shifted (the others' rows are zero)."""
     P, B = A.shape
-    if P == 0:
-        return jnp.zeros_like(A), None
+    if P == 0 or rows.shape[0] == 0 or isinstance(g, SymbolicZero):
+        return jnp.zeros_like(A)
 
     def pair(o):  # angle o shifted by +-pi/2: one sampler call for both, on key o + 1
         e = jnp.where(jnp.arange(P)[:, None] == o, jnp.asarray(SHIFT, A.dtype),
@@ -268,11 +290,18 @@ def _shifted_bwd(circuit, noise, pairs, shots, res, g):
         f = _estimate(circuit, jnp.concatenate([A + e, A - e], axis=1), noise, pairs, shots, k)
         return jnp.sum(g * (0.5 * (f[:, :B] - f[:, B:])), axis=0)
 
-    # one loop body for all P pairs (a program whose size does not grow with P)
-    return jax.lax.map(pair, jnp.arange(P)), None
+    # one loop body for all pairs (a program whose size does not grow with P)
+    if rows.shape[0] == P:
+        return jax.lax.map(pair, jnp.arange(P))
+    return jnp.zeros_like(A).at[rows].set(jax.lax.map(pair, rows))
 
 
-shifted.defvjp(_shifted_fwd, _shifted_bwd)
+def _shifted_bwd(circuit, noise, pairs, shots, res, g):
+    A, key, rows = res
+    return _shift_cotangent(circuit, noise, pairs, shots, A, key, rows, g), None, None
+
+
+shifted.defvjp(_shifted_fwd, _shifted_bwd, symbolic_zeros=True)
 
 
 def _bound_angle(a, x, w):
@@ -398,20 +427,21 @@ def to_native(circuit, couplers):
             raise ValueError(f"to_native: {op.gate} has no native form here")
     return dataclasses.replace(circuit, ops=tuple(ops))
 @partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3))
-def observed(circuit, noise, pairs, shots, z, A, key):
+def observed(circuit, noise, pairs, shots, z, A, key, xf):
     """``z`` (an estimate already measured) unchanged; its VJP in ``A`` is
-    :func:`shifted`'s parameter-shift rule on fresh shots from ``key``."""
-    del A, key
+    :func:`shifted`'s parameter-shift rule on fresh shots from ``key`` (``xf`` as there)."""
+    del A, key, xf
     return z
 
 
-def _observed_fwd(circuit, noise, pairs, shots, z, A, key):
-    return z, (A, key)
+def _observed_fwd(circuit, noise, pairs, shots, z, A, key, xf):
+    rows = shifted_rows(circuit, xf.perturbed)
+    return _value(z), (_value(A), _value(key), jnp.asarray(rows))
 
 
 def _observed_bwd(circuit, noise, pairs, shots, res, g):
-    g_A, _ = _shifted_bwd(circuit, noise, pairs, shots, res, g)
-    return None, g_A, None
+    A, key, rows = res
+    return None, _shift_cotangent(circuit, noise, pairs, shots, A, key, rows, g), None, None
 
 
-observed.defvjp(_observed_fwd, _observed_bwd)
+observed.defvjp(_observed_fwd, _observed_bwd, symbolic_zeros=True)

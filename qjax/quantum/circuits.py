@@ -264,8 +264,9 @@ class Circuit:
 
         pairs = self._pairs(pairs, noise)
         shots = None if shots is None else co.check_shot_count(shots)
-        A, batch = co.angles(self, x, w)
-        return co.to_batch(co.shifted(self, noise, pairs, shots, A, key), batch)
+        xf, w, batch = co._inputs(self, x, w)
+        A = co._angle_array(self, xf, w)
+        return co.to_batch(co.shifted(self, noise, pairs, shots, A, key, xf), batch)
 
     def observed_shot_expval(self, z, key, x, w, shots: int, *, noise=None,
                              pairs: Sequence[tuple[int, int]] = ()):
@@ -278,13 +279,15 @@ class Circuit:
 
         pairs = self._pairs(pairs, noise)
         shots = co.check_shot_count(shots)
-        A, batch = co.angles(self, x, w)
+        xf, w, batch = co._inputs(self, x, w)
+        A = co._angle_array(self, xf, w)
         n_out = self.n_qubits + len(pairs)
         z = jax.lax.stop_gradient(z)
         if z.shape != batch + (n_out,):
             raise ValueError(f"z has shape {z.shape}, the outputs are {batch + (n_out,)}")
         flat = z.reshape((-1, n_out)).T
-        return co.to_batch(co.observed(self, noise, pairs, shots, flat, A, key), batch)
+        return co.to_batch(co.observed(self, noise, pairs, shots, flat, A, key, xf),
+                           batch)
 
     # ------------------------------------------------------------------ export
     def to_qiskit(self, x, w, *, measure: bool = True, native: bool = False):

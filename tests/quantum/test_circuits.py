@@ -76,6 +76,53 @@ def test_parameter_shift_gradient_equals_autodiff(n):
     assert np.max(np.abs(exact[1])) > 1e-2  # the weights do matter
 
 
+def _map_lengths(fn, *args):
+    """The trip counts of the ``lax.map`` loops (scans) in ``fn``'s jaxpr."""
+    found = []
+
+    def walk(jaxpr):
+        for eqn in jaxpr.eqns:
+            if eqn.primitive.name == "scan":
+                found.append(eqn.params["length"])
+            for sub in jax.core.jaxprs_in_params(eqn.params):
+                walk(sub)
+
+    walk(jax.make_jaxpr(fn)(*args).jaxpr)
+    return found
+
+
+@pytest.mark.parametrize("observed", [False, True])
+def test_parameter_shift_skips_input_angles_without_a_derivative(observed):
+    """Inputs that carry no derivative (a feature map without trainable parameters): the
+    rule shifts only the weights' angles, and the weight gradient is the same bit for bit
+    as when the inputs' angles are shifted too (each pair keeps its own shots)."""
+    qc, x, w = random_circuit(2, 14, 13)
+    c = from_qiskit(qc, x, w)
+    from qjax.quantum import _circuit_ops as co
+
+    n_weight_rows = int(co.shifted_rows(c, False).size)
+    n_rows = len(co._variable(c))
+    assert 0 < n_weight_rows < n_rows  # the circuit has input angles to skip
+    xv = jnp.asarray(np.random.default_rng(2).uniform(-1, 1, (6, 2)), jnp.float32)
+    wv = jnp.asarray([0.3, -0.7, 1.1], jnp.float32)
+    key, shots = jax.random.key(4), 256
+    z = c.shot_expval(key, xv, wv, shots)
+    mix = jnp.asarray(np.random.default_rng(3).normal(size=(6, 2)), jnp.float32)
+
+    def loss(ww, xx):
+        out = (c.observed_shot_expval(z, key, xx, ww, shots) if observed
+               else c.shot_expval(key, xx, ww, shots))
+        return jnp.sum(mix * out)
+
+    g_w = jax.jit(jax.grad(loss))(wv, xv)
+    g_both = jax.jit(jax.grad(loss, argnums=(0, 1)))(wv, xv)
+    np.testing.assert_array_equal(g_w, g_both[0])
+    assert np.max(np.abs(g_both[1])) > 0  # the inputs' angles are shifted when needed
+    assert n_weight_rows in _map_lengths(jax.grad(loss), wv, xv)
+    assert n_weight_rows not in _map_lengths(jax.grad(loss, argnums=(0, 1)), wv, xv)
+    assert n_rows in _map_lengths(jax.grad(loss, argnums=(0, 1)), wv, xv)
+
+
 @pytest.mark.slow
 def test_shot_gradient_is_unbiased_within_5_sigma():
     qc, x, w = random_circuit(2, 10, 21)
