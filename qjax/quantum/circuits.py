@@ -259,7 +259,9 @@ class Circuit:
         ``shots=None``), whose gradient (for ``w``, and ``x``) is the parameter-shift rule:
         each variable angle ``a = offset + coeff * v`` is shifted by ``+-pi/2`` with fresh
         shots, ``d out / d a = [out(a + pi/2) - out(a - pi/2)] / 2``, and the chain rule
-        adds ``coeff`` times that into ``v``'s gradient for every occurrence."""
+        adds ``coeff`` times that into ``v``'s gradient for every occurrence. The inputs'
+        angles are shifted only when ``x`` carries a derivative (else their pairs would be
+        discarded; the weights' pairs keep their shots either way)."""
         from qjax.quantum import _circuit_ops as co
 
         pairs = self._pairs(pairs, noise)
