@@ -255,6 +255,14 @@ def shifted(circuit, noise, pairs, shots, A, key, xf):
     return _estimate(circuit, A, noise, pairs, shots, key)
 
 
+def shot_estimate(circuit, key, x, w, shots, noise, pairs):
+    """:meth:`Circuit.shot_expval`'s outputs ``batch + (n_out,)``: :func:`shifted` of the
+    angles of ``x`` and ``w``."""
+    xf, w, batch = _inputs(circuit, x, w)
+    A = _angle_array(circuit, xf, w)
+    return to_batch(shifted(circuit, noise, pairs, shots, A, key, xf), batch)
+
+
 def shifted_rows(circuit, inputs_perturbed: bool) -> np.ndarray:
     """The rows of ``A`` the parameter-shift rule shifts: every variable angle's, or only
     the weights' when the inputs carry no derivative."""
@@ -432,6 +440,19 @@ def observed(circuit, noise, pairs, shots, z, A, key, xf):
     :func:`shifted`'s parameter-shift rule on fresh shots from ``key`` (``xf`` as there)."""
     del A, key, xf
     return z
+
+
+def observed_estimate(circuit, z, key, x, w, shots, noise, pairs):
+    """:meth:`Circuit.observed_shot_expval`'s outputs: ``z`` (``batch + (n_out,)``, checked)
+    through :func:`observed` with the angles of ``x`` and ``w``."""
+    xf, w, batch = _inputs(circuit, x, w)
+    A = _angle_array(circuit, xf, w)
+    n_out = circuit.n_qubits + len(pairs)
+    z = jax.lax.stop_gradient(z)
+    if z.shape != batch + (n_out,):
+        raise ValueError(f"z has shape {z.shape}, the outputs are {batch + (n_out,)}")
+    flat = z.reshape((-1, n_out)).T
+    return to_batch(observed(circuit, noise, pairs, shots, flat, A, key, xf), batch)
 
 
 def _observed_fwd(circuit, noise, pairs, shots, z, A, key, xf):

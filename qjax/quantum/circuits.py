@@ -266,30 +266,19 @@ class Circuit:
 
         pairs = self._pairs(pairs, noise)
         shots = None if shots is None else co.check_shot_count(shots)
-        xf, w, batch = co._inputs(self, x, w)
-        A = co._angle_array(self, xf, w)
-        return co.to_batch(co.shifted(self, noise, pairs, shots, A, key, xf), batch)
+        return co.shot_estimate(self, key, x, w, shots, noise, pairs)
 
     def observed_shot_expval(self, z, key, x, w, shots: int, *, noise=None,
                              pairs: Sequence[tuple[int, int]] = ()):
         """``z`` (the outputs of :meth:`shot_expval`, already measured, e.g. while acting)
         returned unchanged, with :meth:`shot_expval`'s parameter-shift gradient on fresh
         shots from ``key``; ``z`` carries no gradient."""
-        import jax
 
         from qjax.quantum import _circuit_ops as co
 
         pairs = self._pairs(pairs, noise)
         shots = co.check_shot_count(shots)
-        xf, w, batch = co._inputs(self, x, w)
-        A = co._angle_array(self, xf, w)
-        n_out = self.n_qubits + len(pairs)
-        z = jax.lax.stop_gradient(z)
-        if z.shape != batch + (n_out,):
-            raise ValueError(f"z has shape {z.shape}, the outputs are {batch + (n_out,)}")
-        flat = z.reshape((-1, n_out)).T
-        return co.to_batch(co.observed(self, noise, pairs, shots, flat, A, key, xf),
-                           batch)
+        return co.observed_estimate(self, z, key, x, w, shots, noise, pairs)
 
     # ------------------------------------------------------------------ export
     def to_qiskit(self, x, w, *, measure: bool = True, native: bool = False):
