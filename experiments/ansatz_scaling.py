@@ -65,6 +65,10 @@ TUNING_LR = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 #: grid results are in each preset's ``tune/<preset>/``).
 TUNED_LR = {"paper": 0.01, "reupload": 0.01, "hsiao:2": 0.01, "hsiao:3": 0.005, "hsiao:4": 0.005,
             "skolik:2": 0.01, "skolik:3": 0.005, "skolik:4": 0.01}
+#: Episodes of a deployment batch run at a time (``run_transfer``'s ``lanes``: a lane whose
+#: episode ends takes the next; the same durations as one batch): the multi-qubit density
+#: matrix costs each episode a step until the batch's longest ends otherwise.
+DEPLOY_LANES = 128
 
 
 def _names(kind, check):
@@ -257,7 +261,8 @@ def run_one(spec: str, model: str, args, previous: list[dict] = ()) -> dict:
     tr = run_transfer(jax.random.key(0), agents,
                       inference_frequencies_hz=args.transfer_frequencies,
                       shots=args.transfer_shots, episodes=args.transfer_episodes,
-                      noise=noise, noise_info=noise_info, progress=not args.no_progress)
+                      noise=noise, noise_info=noise_info, progress=not args.no_progress,
+                      lanes=DEPLOY_LANES)
     d = tr.durations_s[:, :, 0]  # (agents, f_inf, shots, episodes), unmitigated
     row["transfer"] = {
         "frequencies_hz": list(tr.inference_frequencies_hz), "shots": list(tr.shots),

@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from qjax import validate
-from qjax.agents.evaluate import evaluate
+from qjax.agents.evaluate import episode_advance, episode_start, evaluate
 from qjax.env import PAPER_FREQUENCIES_HZ, CartPoleParams, frequency_label, paper_frequency
 from qjax.quantum.noise import NoiseProfile
 from qjax.quantum.sampling import MAX_N
@@ -83,6 +83,9 @@ TRAIN_BACKENDS = ("shots", "exact")
 #: Largest shot count per circuit: the sampler's (:data:`qjax.quantum.sampling.MAX_N`,
 #: exact float32 counts; the batch holds shot counts as uint32).
 MAX_SHOTS = MAX_N
+#: Steps per dispatch of a batch run in lanes (:func:`make_batch_fn`'s ``lanes``): a lane
+#: whose episode ends mid-chunk waits for the chunk's end before it takes the next one.
+CHUNK_STEPS = 25
 
 
 def _mhz(f: float) -> int:
@@ -402,41 +405,110 @@ def load_agents(run_dirs: dict[float, Any], seeds: Sequence[int]) -> AgentBatch:
 
 # ---------------------------------------------------------------------------- inference
 
+def _lane_index(key, f_inf_mhz: int, train_mhz, seeds, modes, shots, episodes: int):
+    """The batch's episodes flattened in ``(A, M, S, E)`` order: ``(keys, idx_a, modes,
+    shots)`` per episode, keys as in the module docstring."""
+    k_f = jax.random.fold_in(key, f_inf_mhz)
+
+    def agent_keys(ft, seed):
+        k_a = jax.random.fold_in(jax.random.fold_in(k_f, ft), seed)
+        return jax.vmap(lambda n: jax.random.split(jax.random.fold_in(k_a, n),
+                                                   episodes))(shots)
+
+    keys = jax.vmap(agent_keys)(train_mhz, seeds)  # (A, S, E)
+    n_a, n_s, n_m = keys.shape[0], shots.shape[0], modes.shape[0]
+    idx_a, idx_m, idx_s, idx_e = (x.reshape(-1) for x in jnp.meshgrid(
+        jnp.arange(n_a), jnp.arange(n_m), jnp.arange(n_s), jnp.arange(episodes),
+        indexing="ij"))
+    return keys[idx_a, idx_s, idx_e], idx_a, modes[idx_m], shots[idx_s]
+
+
 def make_batch_fn(actor, env_params: CartPoleParams, noise: NoiseProfile | None, *,
-                  episodes: int, greedy: bool = False):
-    """The jitted batch of one inference frequency: :func:`qjax.agents.evaluate` per episode.
+                  episodes: int, greedy: bool = False, lanes: int | None = None,
+                  chunk_steps: int = CHUNK_STEPS):
+    """The batch of one inference frequency: :func:`qjax.agents.evaluate` per episode.
 
     Returns:
         ``fn(key, params (A, ...), train_mhz (A,), seeds (A,), modes (M,), shots (S,))
         -> steps (A, M, S, E)`` with ``E = episodes``; episode keys as in the module
         docstring (``train_mhz`` = round(1000 f_train)), shared by every mitigation mode.
 
-    The batch is flattened to one ``vmap`` over ``A * M * S * E`` episodes (each with its
-    agent's parameters gathered): nested ``vmap``s of the binomial sampler's loops inside
-    the episode loop compile several times slower.
+    With ``lanes=None`` the batch is one jitted ``vmap`` over all ``A * M * S * E``
+    episodes (each with its agent's parameters gathered; nested ``vmap``s of the binomial
+    sampler's loops inside the episode loop compile several times slower): every episode
+    costs a step until the batch's longest one ends. With ``lanes=W`` the episodes run
+    ``W`` at a time, ``chunk_steps`` steps per dispatch, and a lane whose episode has ended
+    takes the next one (one program of ``W`` lanes; :func:`qjax.agents.episode_advance`):
+    the batch costs about the sum of the episodes' lengths over ``W`` steps plus the
+    longest one, for circuits whose per-episode step dominates (a density matrix of
+    several qubits). Both give the same steps per episode.
     """
     one = functools.partial(evaluate, env_params=env_params, actor=actor, noise=noise,
                             greedy=greedy)
     f_inf_mhz = _mhz(env_params.frequency_hz)
 
+    if lanes is None:
+        @jax.jit
+        def fn(key, params, train_mhz, seeds, modes, shots):
+            keys, idx_a, mode_e, shots_e = _lane_index(key, f_inf_mhz, train_mhz, seeds,
+                                                       modes, shots, episodes)
+            flat_params = jax.tree.map(lambda x: x[idx_a], params)
+            steps = jax.vmap(lambda k, p, m, n: one(k, p, mitigate=m, shots=n))(
+                keys, flat_params, mode_e, shots_e)
+            return steps.reshape(train_mhz.shape[0], modes.shape[0], shots.shape[0],
+                                 episodes)
+
+        return fn
+
+    lanes = validate.positive_int(lanes, "lanes")
+    chunk_steps = validate.positive_int(chunk_steps, "chunk_steps")
+    advance_one = functools.partial(episode_advance, env_params=env_params, actor=actor,
+                                    noise=noise, greedy=greedy, max_advance=chunk_steps)
+
     @jax.jit
+    def setup(key, train_mhz, seeds, modes, shots):
+        keys, idx_a, mode_e, shots_e = _lane_index(key, f_inf_mhz, train_mhz, seeds,
+                                                   modes, shots, episodes)
+        k_run, start = jax.vmap(lambda k: episode_start(k, env_params))(keys)
+        return k_run, start, idx_a, mode_e, shots_e
+
+    @jax.jit
+    def advance(params, lane, fresh, idle, carry, k_run, start, idx_a, mode_e, shots_e):
+        def refill(c, s):
+            f = fresh.reshape(fresh.shape + (1,) * (c.ndim - 1))
+            return jnp.where(f, s[lane], c)
+
+        carry = jax.tree.map(refill, carry, start)
+        carry = carry[:3] + (carry[3] | idle,)
+        p = jax.tree.map(lambda x: x[idx_a[lane]], params)
+        return jax.vmap(lambda k, c, p, m, n: advance_one(k, c, p, mitigate=m, shots=n))(
+            k_run[lane], carry, p, mode_e[lane], shots_e[lane])
+
     def fn(key, params, train_mhz, seeds, modes, shots):
-        k_f = jax.random.fold_in(key, f_inf_mhz)
-
-        def agent_keys(ft, seed):
-            k_a = jax.random.fold_in(jax.random.fold_in(k_f, ft), seed)
-            return jax.vmap(lambda n: jax.random.split(jax.random.fold_in(k_a, n),
-                                                       episodes))(shots)
-
-        keys = jax.vmap(agent_keys)(train_mhz, seeds)  # (A, S, E)
-        n_a, n_s, n_m = keys.shape[0], shots.shape[0], modes.shape[0]
-        idx_a, idx_m, idx_s, idx_e = (x.reshape(-1) for x in jnp.meshgrid(
-            jnp.arange(n_a), jnp.arange(n_m), jnp.arange(n_s), jnp.arange(episodes),
-            indexing="ij"))
-        flat_params = jax.tree.map(lambda x: x[idx_a], params)
-        steps = jax.vmap(lambda k, p, m, n: one(k, p, mitigate=m, shots=n))(
-            keys[idx_a, idx_s, idx_e], flat_params, modes[idx_m], shots[idx_s])
-        return steps.reshape(n_a, n_m, n_s, episodes)
+        k_run, start, idx_a, mode_e, shots_e = setup(key, train_mhz, seeds, modes, shots)
+        n = int(idx_a.shape[0])
+        w = min(lanes, n)
+        out = np.zeros(n, np.int32)
+        lane = np.arange(w, dtype=np.int32)
+        fresh = np.ones(w, bool)
+        idle = np.zeros(w, bool)
+        carry = jax.tree.map(lambda s: s[:w], start)
+        queued = w  # episodes [queued, n) wait for a lane
+        while not idle.all():
+            carry = advance(params, lane, fresh, idle, carry, k_run, start, idx_a, mode_e,
+                            shots_e)
+            t, done = np.asarray(carry[0]), np.asarray(carry[3])
+            ended = ~idle & (done | (t >= env_params.max_steps))
+            out[lane[ended]] = t[ended]
+            slots = np.flatnonzero(ended)
+            take = slots[:max(0, n - queued)]
+            lane[take] = np.arange(queued, queued + take.size, dtype=np.int32)
+            queued += take.size
+            fresh = np.zeros(w, bool)
+            fresh[take] = True
+            idle = idle | ended
+            idle[take] = False
+        return out.reshape(len(train_mhz), len(modes), len(shots), episodes)
 
     return fn
 
@@ -556,7 +628,8 @@ def run_transfer(key: jax.Array, agents: AgentBatch, *,
                  shots: Sequence[int] = PAPER_SHOTS, episodes: int = 10,
                  noise: NoiseProfile | None = None, mitigate: bool = False,
                  greedy: bool = False, episode_seconds: float = 10.0,
-                 noise_info: dict | None = None, progress: bool = True) -> TransferResult:
+                 noise_info: dict | None = None, progress: bool = True,
+                 lanes: int | None = None) -> TransferResult:
     """Every agent at every ``f_inf`` and shot count, ``episodes`` episodes each.
 
     Args:
@@ -573,6 +646,9 @@ def run_transfer(key: jax.Array, agents: AgentBatch, *,
         episode_seconds: simulated time of a full episode.
         noise_info: extra fields recorded with the noise profile (preset name, qubit).
         progress: tqdm bar over f_inf.
+        lanes: run each frequency's episodes this many at a time, a finished episode's
+            lane taking the next (:func:`make_batch_fn`; the same durations); None: all at
+            once.
     Returns:
         :class:`TransferResult`.
     """
@@ -597,7 +673,8 @@ def run_transfer(key: jax.Array, agents: AgentBatch, *,
     for i, f in enumerate(f_inf):
         t0 = time.perf_counter()
         env = CartPoleParams(frequency_hz=f, episode_seconds=episode_seconds)
-        fn = make_batch_fn(agents.actor, env, noise, episodes=int(episodes), greedy=greedy)
+        fn = make_batch_fn(agents.actor, env, noise, episodes=int(episodes), greedy=greedy,
+                           lanes=lanes)
         steps = np.asarray(fn(key, agents.actor_params, train_mhz, seeds_arr, modes_arr,
                               shots_arr))
         out[:, i] = steps * env.tau

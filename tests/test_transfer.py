@@ -1,5 +1,5 @@
 """qjax.transfer: the batch is the one inference rollout (:func:`qjax.agents.evaluate`) with
-the documented keys, traced mitigation equals the static flag and a step-by-step reference
+the documented keys (also run in refilled lanes), traced mitigation equals the static flag and a step-by-step reference
 built on the trainer's PQC estimator, cells are the pooled statistics, bad input is refused.
 
 The noise model's reference (qiskit-aer with IQMFakeAdonis) is in
@@ -136,6 +136,15 @@ def test_batch_uses_documented_keys_and_shares_them_across_modes(agents, steps_f
                 want = fn_one(keys, _agent(agents, a), jnp.asarray(mit),
                               jnp.asarray(n, jnp.uint32))
                 np.testing.assert_array_equal(steps[a, m, s], np.asarray(want))
+    # the same batch run 5 episodes at a time, 7 steps per dispatch, lanes refilled
+    lanes = make_batch_fn(agents.actor, env, NOISE, episodes=3, lanes=5, chunk_steps=7)
+    got = lanes(key, agents.actor_params,
+                jnp.asarray([25_000, 25_000, 50_000, 50_000], jnp.uint32),
+                jnp.asarray(agents.seeds, jnp.uint32), jnp.asarray([False, True]),
+                jnp.asarray(shots, jnp.uint32))
+    np.testing.assert_array_equal(got, steps)
+    # episodes of many lengths, several longer than a chunk
+    assert len(set(steps.ravel().tolist())) > 5 and (steps > 7).sum() > 5
 
 
 @pytest.fixture(scope="module")
@@ -250,3 +259,5 @@ def test_run_transfer_refuses_bad_input(agents):
         run_transfer(jax.random.key(0), agents, episodes=0, **kw)
     with pytest.raises(ValueError, match="noise profile"):
         run_transfer(jax.random.key(0), agents, noise=None, mitigate=True, progress=False)
+    with pytest.raises(ValueError, match="lanes"):
+        run_transfer(jax.random.key(0), agents, lanes=0, **kw)

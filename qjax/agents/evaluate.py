@@ -20,7 +20,7 @@ from jax import lax
 
 from qjax.env import CartPoleParams, reset, step
 
-__all__ = ["actor_logits", "evaluate", "make_policy"]
+__all__ = ["actor_logits", "episode_advance", "episode_start", "evaluate", "make_policy"]
 
 
 def actor_logits(key: jax.Array, actor, actor_params, obs: jax.Array, *, shots=None,
@@ -77,13 +77,36 @@ def evaluate(key: jax.Array, actor_params, env_params: CartPoleParams | None = N
         int32 scalar in ``[1, env_params.max_steps]``: steps until termination or the cap.
     """
     env_params = CartPoleParams() if env_params is None else env_params
+    k_run, carry = episode_start(key, env_params)
+    t, _, _, _ = episode_advance(k_run, carry, actor_params, env_params, actor=actor,
+                                 shots=shots, noise=noise, mitigate=mitigate, greedy=greedy,
+                                 override_pqc=override_pqc)
+    return t
+
+
+def episode_start(key: jax.Array, env_params: CartPoleParams):
+    """``(k_run, carry)`` of the inference episode of ``key``: the reset state and the key
+    of its steps, ``carry = (t, obs, env_state, done)`` at ``t = 0``."""
     k_reset, k_run = jax.random.split(key)
     obs, env_state = reset(k_reset, env_params)
+    return k_run, (jnp.zeros((), jnp.int32), obs, env_state, jnp.zeros((), bool))
+
+
+def episode_advance(k_run: jax.Array, carry, actor_params, env_params: CartPoleParams, *,
+                    actor, shots=None, noise=None, mitigate=False, greedy: bool = False,
+                    override_pqc: bool = True, max_advance=None):
+    """The episode of :func:`episode_start` carried on until it terminates, reaches the
+    cap, or (with ``max_advance``, an int or a traced one) has taken ``max_advance`` more
+    steps; returns the new ``carry``. Step ``t`` draws from ``fold_in(k_run, t)``, so an
+    episode advanced in pieces takes the same steps as one run to its end
+    (:func:`evaluate`); the arguments are :func:`evaluate`'s."""
     max_steps = env_params.max_steps
+    stop = max_steps if max_advance is None else jnp.minimum(carry[0] + max_advance,
+                                                             max_steps)
 
     def cond(carry):
         t, _, _, done = carry
-        return (t < max_steps) & ~done
+        return (t < stop) & ~done
 
     def body(carry):
         t, obs, env_state, _ = carry
@@ -99,10 +122,7 @@ def evaluate(key: jax.Array, actor_params, env_params: CartPoleParams | None = N
                                                            env_params)
         return t + 1, obs, env_state, terminated | truncated
 
-    t, _, _, _ = lax.while_loop(cond, body,
-                                (jnp.zeros((), jnp.int32), obs, env_state,
-                                 jnp.zeros((), bool)))
-    return t
+    return lax.while_loop(cond, body, carry)
 
 
 def make_policy(checkpoint, *, shots=None, noise=None, mitigate: bool = False,
