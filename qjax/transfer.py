@@ -11,7 +11,9 @@ Batching: the env's ``max_steps`` and ``tau`` are static per frequency, so the h
 over ``f_inf`` (one compilation each) and everything else (agents x readout-mitigation
 mode x shot counts x episodes) is one ``jax.jit(jax.vmap(...))`` batch per frequency; each
 episode is a ``lax.while_loop`` that stops when it terminates (under ``vmap``, when the
-batch's last episode ends), so no padding or masks are needed.
+batch's last episode ends), so no padding or masks are needed; with ``lanes`` the batch
+runs that many episodes at a time, a finished episode's lane taking the next
+(:func:`make_batch_fn`).
 
 Each episode is :func:`qjax.agents.evaluate` (the one inference rollout). Readout
 mitigation is its traced ``mitigate`` argument: the unmitigated and the mitigated policy
