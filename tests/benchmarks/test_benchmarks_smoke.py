@@ -15,6 +15,7 @@ import pytest
 from benchmarks import (
     circuit_import_speed,
     circuit_speed,
+    deploy_lanes,
     ensemble_vs_paper_loop,
     env_speed,
     scaling,
@@ -47,6 +48,17 @@ def test_circuit_import_speed_quick(tmp_path):
     (g,) = doc["gradient"]["rows"]  # --quick: skolik:2 only
     assert g["ansatz"] == "skolik:2" and g["qubits"] == 2 and g["shift_pairs"] > 0
     assert g["ps_ms"] > 0 and g["exact_ms"] > 0 and g["ratio"] == g["ps_ms"] / g["exact_ms"]
+
+
+def test_deploy_lanes_quick(tmp_path):
+    out = tmp_path / "lanes.json"
+    deploy_lanes.main(["--quick", "--ansatz", "hsiao:2", "--out", str(out)])
+    doc = _load(out)
+    whole, lanes = doc["rows"]
+    assert whole["lanes"] is None and lanes["lanes"] == 3
+    assert whole["episodes"] == lanes["episodes"] == 4
+    assert whole["steps_sum"] == lanes["steps_sum"] >= 4  # the benchmark checks every step
+    assert lanes["ratio_vs_whole"] == whole["median_s"] / lanes["median_s"]
 
 
 def test_circuit_speed_quick(tmp_path):
