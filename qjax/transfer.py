@@ -440,7 +440,8 @@ def make_batch_fn(actor, env_params: CartPoleParams, noise: NoiseProfile | None,
     sampler's loops inside the episode loop compile several times slower): every episode
     costs a step until the batch's longest one ends. With ``lanes=W`` the episodes run
     ``W`` at a time, ``chunk_steps`` steps per dispatch, and a lane whose episode has ended
-    takes the next one (one program of ``W`` lanes; :func:`qjax.agents.episode_advance`):
+    takes the next one (one program of ``W`` lanes;
+    :func:`qjax.agents.evaluate.episode_advance`):
     the batch costs about the sum of the episodes' lengths over ``W`` steps plus the
     longest one, for circuits whose per-episode step dominates (a density matrix of
     several qubits). Both give the same steps per episode.
@@ -660,6 +661,8 @@ def run_transfer(key: jax.Array, agents: AgentBatch, *,
     episodes = validate.positive_int(episodes, "episodes", hi=validate.INT32_MAX)
     if mitigate and noise is None:
         raise ValueError("readout mitigation needs a noise profile")
+    if lanes is not None:
+        lanes = validate.positive_int(lanes, "lanes")
     modes = (False, True) if mitigate else (False,)
     modes_arr = jnp.asarray(modes)
     shots_arr = jnp.asarray(shots, jnp.uint32)
