@@ -273,7 +273,6 @@ class Circuit:
         """``z`` (the outputs of :meth:`shot_expval`, already measured, e.g. while acting)
         returned unchanged, with :meth:`shot_expval`'s parameter-shift gradient on fresh
         shots from ``key``; ``z`` carries no gradient."""
-
         from qjax.quantum import _circuit_ops as co
 
         pairs = self._pairs(pairs, noise)
