@@ -14,7 +14,9 @@ measurements per circuit with parameter-shift gradients) it trains the ensemble 
 with the preset's own learning rate (:data:`TUNED_LR`, both networks; the other
 hyperparameters those of ``experiments.ensemble``'s hybrid model; one trainer run
 directory per ensemble under ``<out>/runs``: an interrupted run resumes, a finished one is
-read back), then deploys every trained actor, with no parameter updates, at each
+read back; a batch trains in shares of its agents on the cores' threads, bit for bit one
+thread's training, ``qjax.agents.train(rollout_threads=)``), then deploys every trained
+actor, with no parameter updates, at each
 ``--transfer-frequencies`` x ``--transfer-shots`` on ``IQMFakeAdonis`` noise: the paper's
 circuit on QB3 (:meth:`qjax.quantum.NoiseProfile.fake_adonis`), an ansatz's circuit lowered
 to ``r``/``cz`` with circuit qubit 0 on QB3 (the hub of the star) and qubits 1, 2, 3, 4 on
@@ -231,6 +233,7 @@ def run_one(spec: str, model: str, args, previous: list[dict] = ()) -> dict:
 
     from qjax.agents import train
     from qjax.agents.checkpoint import run_status
+    from qjax.agents.train import usable_cores
     from qjax.transfer import AgentBatch, run_transfer
 
     cfg = train_config(spec, model, args)
@@ -238,7 +241,8 @@ def run_one(spec: str, model: str, args, previous: list[dict] = ()) -> dict:
     st = run_status(run_dir)
     finished = st is not None and st.complete
     res = train(cfg, args.seeds, out_dir=run_dir, resume=(run_dir / "run.json").exists(),
-                progress=not args.no_progress, desc=f"{spec} {model}")
+                progress=not args.no_progress, desc=f"{spec} {model}",
+                rollout_threads=usable_cores())
     se = np.asarray(res.solved_episode)
     row = {"ansatz": spec, "model": model, **info(spec), "episodes": cfg.episodes,
            "lr": cfg.actor_lr,
