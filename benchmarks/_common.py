@@ -2,8 +2,10 @@
 
 Every benchmark measures qjax and its peers *in the same process* and prints the ratio,
 because on a shared machine ratios are far steadier than absolute numbers. Timings are the
-median of several repeats after a warm-up; compile time is measured separately (ahead of
-time, ``jit(f).lower(...).compile()``) and never mixed into a throughput figure.
+median of several repeats after a warm-up (calls of microseconds timed in samples of many
+back-to-back calls, the two peers of a ratio in alternating rounds: :func:`time_pair`);
+compile time is measured separately (ahead of time, ``jit(f).lower(...).compile()``) and
+never mixed into a throughput figure.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import dataclasses
 import datetime as _dt
 import importlib
 import json
+import math
 import os
 import platform
 import statistics
@@ -23,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "PairTiming",
     "Timing",
     "base_parser",
     "environment_info",
@@ -32,6 +36,7 @@ __all__ = [
     "skip_line",
     "time_call",
     "time_compile",
+    "time_pair",
     "write_json",
 ]
 
@@ -73,6 +78,68 @@ def time_call(fn: Callable[[], Any], *, repeats: int = 5, warmup: int = 1) -> Ti
         samples.append(time.perf_counter() - t0)
     return Timing(median=statistics.median(samples), best=min(samples), worst=max(samples),
                   repeats=repeats, samples=tuple(samples))
+
+
+def _calls_per_sample(fn: Callable[[], Any], min_sample_s: float) -> int:
+    """How many back-to-back calls of ``fn`` make one timed sample of at least
+    ``min_sample_s`` (one untimed call measures a call)."""
+    t0 = time.perf_counter()
+    fn()
+    return max(1, math.ceil(min_sample_s / max(time.perf_counter() - t0, 1e-9)))
+
+
+def _per_call(fn: Callable[[], Any], calls: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        fn()
+    return (time.perf_counter() - t0) / calls
+
+
+def _timing(samples: list[float]) -> Timing:
+    return Timing(median=statistics.median(samples), best=min(samples), worst=max(samples),
+                  repeats=len(samples), samples=tuple(samples))
+
+
+@dataclasses.dataclass(frozen=True)
+class PairTiming:
+    """Seconds per call of two peers timed in alternating rounds (:func:`time_pair`).
+
+    ``ratio`` is the median over rounds of ``b``'s time per call over ``a``'s in the same
+    round (how many times faster ``a`` is), ``ratio_min`` / ``ratio_max`` its range.
+    """
+
+    a: Timing
+    b: Timing | None
+    ratio: float
+    ratio_min: float
+    ratio_max: float
+
+
+def time_pair(fa: Callable[[], Any], fb: Callable[[], Any] | None, *, repeats: int = 5,
+              min_sample_s: float = 0.1, warmup: int = 1) -> PairTiming:
+    """Time two peers (each call must block until its result is ready) in ``repeats``
+    alternating rounds: a sample of ``fa``, then one of ``fb``, each of enough back-to-back
+    calls to last at least ``min_sample_s``, reported per call. A load swing then hits both
+    samples of a round, and the ratio is taken within each round. ``fb`` None times ``fa``
+    alone (``b`` None, ratios NaN)."""
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    fns = [f for f in (fa, fb) if f is not None]
+    for _ in range(warmup):
+        for f in fns:
+            f()
+    calls = [_calls_per_sample(f, min_sample_s) for f in fns]
+    samples = [[] for _ in fns]
+    for _ in range(repeats):
+        for f, n, out in zip(fns, calls, samples):
+            out.append(_per_call(f, n))
+    if fb is None:
+        return PairTiming(a=_timing(samples[0]), b=None, ratio=math.nan, ratio_min=math.nan,
+                          ratio_max=math.nan)
+    ratios = [b / a for a, b in zip(*samples)]
+    return PairTiming(a=_timing(samples[0]), b=_timing(samples[1]),
+                      ratio=statistics.median(ratios), ratio_min=min(ratios),
+                      ratio_max=max(ratios))
 
 
 def time_compile(jitted, *args, **kwargs):

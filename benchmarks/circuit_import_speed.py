@@ -11,8 +11,10 @@ every qubit for a batch of inputs at one weight vector. Columns: ``qjax``:
 ``default.qubit`` QNode (interface ``"jax"``) under ``jax.jit(jax.vmap(.))``. ``paper``:
 ``from_qiskit`` of the paper's Qiskit template (``H Rz Ry Rz Rx``, inputs ``b1 b2 b3``,
 weight ``theta``) vs ``jax.jit(qjax.quantum.expval)``. Both peers of a row are timed in
-the same process (medians of repeated blocking calls, after compilation), so the ratios
-survive a loaded machine; absolute rates do not. ``gradient``: for ``skolik:2/3/4``, the
+the same process, after compilation, in alternating rounds (a sample of each peer per
+round, each of enough blocking calls to last 0.1 s: ``benchmarks._common.time_pair``);
+rates are per-call medians, a row's ratio the median of its rounds' ratios (with their
+range in the JSON), so the ratios survive a loaded machine; absolute rates do not. ``gradient``: for ``skolik:2/3/4``, the
 gradient of a loss of every ``<Z_i>`` in the weights and a scale of the inputs (the
 presets' trainable input scaling) at the batch the trainer's update runs (50 agents x 50
 steps) under ``jax.jit``: the 1024-shot parameter-shift rule (``Circuit.shot_expval``: a
@@ -30,7 +32,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks._common import base_parser, fmt_rate, optional_import, time_call, write_json
+from benchmarks._common import (
+    base_parser,
+    fmt_rate,
+    optional_import,
+    time_call,
+    time_pair,
+    write_json,
+)
 from qjax.quantum import expval, from_qiskit
 
 SIZES = (1, 2, 4)
@@ -90,9 +99,17 @@ def pennylane_fn(qml, circuit):
     return jax.jit(jax.vmap(lambda x, w: jnp.stack(f(x, w)), in_axes=(0, None)))
 
 
-def _rate(fn, batch, repeats):
-    t = time_call(lambda: jax.block_until_ready(fn()), repeats=repeats)
-    return batch / t.median
+def _rates(fa, fb, batch, repeats):
+    """Circuits/s of ``fa`` and ``fb`` (``None``: ``fa`` alone) at ``batch`` per call, and
+    ``fa``'s speed-up over ``fb`` (the median of the rounds' ratios, with its range), from
+    :func:`benchmarks._common.time_pair`."""
+    t = time_pair(lambda: jax.block_until_ready(fa()),
+                  None if fb is None else (lambda: jax.block_until_ready(fb())),
+                  repeats=repeats)
+    out = {"a": batch / t.a.median}
+    if t.b is not None:
+        out.update(b=batch / t.b.median, ratio=t.ratio, ratio_range=[t.ratio_min, t.ratio_max])
+    return out
 
 
 def main(argv=None) -> dict:
@@ -105,17 +122,21 @@ def main(argv=None) -> dict:
     x = jnp.asarray(rng.uniform(-1, 1, (batch, 2)), jnp.float32)
     w = jnp.asarray(rng.uniform(-1, 1, 3), jnp.float32)
     rows = []
-    print(f"batch {batch}: circuits/s (medians; ratios from the same process)")
+    print(f"batch {batch}: circuits/s (per-call medians; ratios: medians over alternating "
+          "rounds of the two peers, this process)")
     for n in SIZES:
         qc, xp, wp = random_qiskit_circuit(n, seed=n)
         c = from_qiskit(qc, xp, wp)
         ours = jax.jit(c.expval)
-        row = {"qubits": n, "ops": len(c.ops), "qjax": _rate(partial(ours, x, w), batch, repeats)}
+        pl = None
         if qml is not None:
             pl = pennylane_fn(qml, c)
             np.testing.assert_allclose(pl(x[:8], w), ours(x[:8], w), atol=1e-5)
-            row["pennylane"] = _rate(partial(pl, x, w), batch, repeats)
-            row["ratio"] = row["qjax"] / row["pennylane"]
+            pl = partial(pl, x, w)
+        r = _rates(partial(ours, x, w), pl, batch, repeats)
+        row = {"qubits": n, "ops": len(c.ops), "qjax": r["a"]}
+        if pl is not None:
+            row.update(pennylane=r["b"], ratio=r["ratio"], ratio_range=r["ratio_range"])
         rows.append(row)
         print(f"  {n} qubit(s), {len(c.ops):3d} ops: qjax {fmt_rate(row['qjax'])}, pennylane "
               f"{fmt_rate(row.get('pennylane', math.nan))}, ratio {row.get('ratio', math.nan):.1f}x")
@@ -148,26 +169,29 @@ def _paper_row(batch, repeats):
     imported = jax.jit(lambda b, t: c.expval(b, t[None])[..., 0])
     closed = jax.jit(expval)
     np.testing.assert_allclose(imported(beta, theta), closed(beta, theta), atol=2e-6)
-    row = {"from_qiskit": _rate(lambda: imported(beta, theta), batch, repeats),
-           "closed_form": _rate(lambda: closed(beta, theta), batch, repeats)}
-    row["ratio"] = row["from_qiskit"] / row["closed_form"]
-    return row
+    r = _rates(lambda: imported(beta, theta), lambda: closed(beta, theta), batch, repeats)
+    return {"from_qiskit": r["a"], "closed_form": r["b"], "ratio": r["ratio"],
+            "ratio_range": r["ratio_range"]}
 
 
 def markdown_table(doc: dict) -> str:
     """The run's tables in Markdown (``python -m experiments.docs --circuit-import-speed``)."""
-    lines = [f"Batch {doc['batch']}, circuits/s (medians of blocking calls after compilation):",
+    lines = [(f"Batch {doc['batch']}, circuits/s (per-call medians after compilation, the two "
+              "peers of a row timed in alternating rounds; ratio: the median of the rounds' "
+              "ratios, their range in brackets):"),
              "", "| circuit | ops | from_qiskit | PennyLane `default.qubit` (jit + vmap) | ratio |",
              "|---|---:|---:|---:|---:|"]
     for r in doc["random_circuits"]:
         pl = r.get("pennylane")
-        peer, ratio = (fmt_rate(pl), f"{r['ratio']:.1f}x") if pl else ("not installed", "-")
+        rng = f" ({_range(r)})" if r.get("ratio_range") else ""
+        peer, ratio = (fmt_rate(pl), f"{r['ratio']:.1f}x{rng}") if pl else ("not installed", "-")
         name = f"{r['qubits']} qubit{'s' if r['qubits'] > 1 else ''}"
         lines.append(f"| {name} | {r['ops']} | {fmt_rate(r['qjax'])} | {peer} | {ratio} |")
     p = doc["paper"]
     lines += ["", (f"The paper's circuit imported from its Qiskit template: "
               f"{fmt_rate(p['from_qiskit'])} against the closed form `expval`'s "
-              f"{fmt_rate(p['closed_form'])} (**{p['ratio']:.2f}x**)."), ""]
+              f"{fmt_rate(p['closed_form'])} (**{p['ratio']:.2f}x**"
+              + (f"; rounds {_range(p)}" if p.get("ratio_range") else "") + ")."), ""]
     g = doc["gradient"]
     lines += [(f"Gradient in the weights and the input scale at batch {g['batch']} (50 agents "
               f"x 50 steps, the update's), {g['shots']}-shot parameter shift against autodiff "
@@ -179,6 +203,11 @@ def markdown_table(doc: dict) -> str:
                      f"{r['ps_first_call_s']:.1f} | {r['exact_ms']:.2f} | "
                      f"{r['exact_first_call_s']:.1f} | {r['ratio']:.0f}x |")
     return "\n".join(lines)
+
+
+def _range(row: dict) -> str:
+    lo, hi = row["ratio_range"]
+    return f"{lo:.1f}-{hi:.1f}"
 
 
 PS_PRESETS = ("skolik:2", "skolik:3", "skolik:4")

@@ -45,6 +45,9 @@ def test_circuit_import_speed_quick(tmp_path):
     circuit_import_speed.main(["--quick", "--out", str(out)])
     doc = _load(out)
     assert [r["qubits"] for r in doc["random_circuits"]] == list(circuit_import_speed.SIZES)
+    for r in [*doc["random_circuits"], doc["paper"]]:
+        lo, hi = r["ratio_range"]
+        assert lo <= r["ratio"] <= hi
     (g,) = doc["gradient"]["rows"]  # --quick: skolik:2 only
     assert g["ansatz"] == "skolik:2" and g["qubits"] == 2 and g["shift_pairs"] > 0
     assert g["ps_ms"] > 0 and g["exact_ms"] > 0 and g["ratio"] == g["ps_ms"] / g["exact_ms"]
@@ -204,3 +207,31 @@ def test_permutation_p_matches_exact_enumeration():
                      for c in splits])
     n = 10_000
     assert abs(permutation_p(a, b, n=n) - exact) <= 5 * np.sqrt(exact * (1 - exact) / n) + 1 / n
+
+
+def test_time_pair_alternates_the_peers_in_samples_of_many_calls(monkeypatch):
+    """On a fake clock (a call of ``a`` costs 1 ms, of ``b`` 3 ms): each sample is enough
+    back-to-back calls to last ``min_sample_s``, the samples alternate a, b, a, b, times
+    are per call, and the ratio is taken within each round."""
+    from benchmarks import _common
+
+    clock, calls = [0.0], []
+
+    def peer(name, cost):
+        def f():
+            calls.append(name)
+            clock[0] += cost
+        return f
+
+    monkeypatch.setattr(_common.time, "perf_counter", lambda: clock[0])
+    t = _common.time_pair(peer("a", 1e-3), peer("b", 3e-3), repeats=3, min_sample_s=0.1)
+    # warm-up a, b; one call each to size the samples (100 and 34 calls); then 3 rounds
+    assert calls[:4] == ["a", "b", "a", "b"]
+    rounds = calls[4:]
+    assert rounds == (["a"] * 100 + ["b"] * 34) * 3
+    assert t.a.samples == pytest.approx((1e-3,) * 3) and t.b.median == pytest.approx(3e-3)
+    assert t.ratio == pytest.approx(3.0) and t.ratio_min <= t.ratio <= t.ratio_max
+    alone = _common.time_pair(peer("a", 1e-3), None, repeats=2, min_sample_s=0.01)
+    assert alone.b is None and np.isnan(alone.ratio) and alone.a.repeats == 2
+    with pytest.raises(ValueError, match="repeats"):
+        _common.time_pair(peer("a", 1e-3), None, repeats=0)

@@ -172,7 +172,7 @@ def test_floor_fills_the_benchmarks_readme(tmp_path, capsys):
 def test_circuit_import_speed_fills_its_tables(tmp_path, capsys):
     payload = {"benchmark": "circuit_import_speed", "quick": False, "batch": 10000,
                "random_circuits": [{"qubits": 1, "ops": 10, "qjax": 2e7, "pennylane": 4e6,
-                                    "ratio": 5.0},
+                                    "ratio": 5.0, "ratio_range": [4.25, 6.5]},
                                    {"qubits": 2, "ops": 16, "qjax": 1e7}],
                "paper": {"from_qiskit": 6e7, "closed_form": 5e7, "ratio": 1.2},
                "gradient": {"batch": 2500, "shots": 1024, "rows": [
@@ -181,7 +181,7 @@ def test_circuit_import_speed_fills_its_tables(tmp_path, capsys):
                     "ratio": 32.4}]}}
     text = _fill_benchmark_block(tmp_path, capsys, "--circuit-import-speed",
                                  "circuit_import_speed", payload, Path("docs") / "c.md")
-    assert "| 1 qubit | 10 | 20M/s | 4M/s | 5.0x |" in text
+    assert "| 1 qubit | 10 | 20M/s | 4M/s | 5.0x (4.2-6.5) |" in text
     assert "| 2 qubits | 16 | 10M/s | not installed | - |" in text
     assert "| skolik:3 | 33 | 272.0 | 7.5 | 8.40 | 6.0 | 32x |" in text and "**1.20x**" in text
 
