@@ -14,12 +14,12 @@ weight ``theta``) vs ``jax.jit(qjax.quantum.expval)``. Both peers of a row are t
 the same process, after compilation, in alternating rounds (a sample of each peer per
 round, each of enough blocking calls to last 0.1 s: ``benchmarks._common.time_pair``);
 rates are per-call medians, a row's ratio the median of its rounds' ratios (with their
-range in the JSON), so the ratios survive a loaded machine; absolute rates do not. ``gradient``: for ``skolik:2/3/4``, the
-gradient of a loss of every ``<Z_i>`` in the weights and a scale of the inputs (the
-presets' trainable input scaling) at the batch the trainer's update runs (50 agents x 50
-steps) under ``jax.jit``: the 1024-shot parameter-shift rule (``Circuit.shot_expval``: a
-pair of circuits on fresh shots per variable angle) vs autodiff of ``Circuit.expval``;
-first call (compilation) and median per call of each.
+range), so the ratios survive a loaded machine; absolute rates do not. ``gradient``: for
+``skolik:2/3/4``, the gradient of a loss of every ``<Z_i>`` in the weights and a scale of
+the inputs (the presets' trainable input scaling) at the batch the trainer's update runs
+(50 agents x 50 steps) under ``jax.jit``: the 1024-shot parameter-shift rule
+(``Circuit.shot_expval``: a pair of circuits on fresh shots per variable angle) vs autodiff
+of ``Circuit.expval``; first call (compilation) and median per call of each.
 """
 
 from __future__ import annotations
