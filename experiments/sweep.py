@@ -39,6 +39,7 @@ from experiments import _cli
 from qjax import validate
 from qjax.agents import CheckpointError, HParams, TrainConfig, check_run_dir, train_batch
 from qjax.agents.ppo_stats import solve_summary
+from qjax.agents.train import usable_cores
 from qjax.env import paper_frequency
 from qjax.models import MODEL_NAMES
 
@@ -216,6 +217,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "(qjax.models.ansatz; default paper)")
     p.add_argument("--chunk", type=_cli.positive_int("--chunk"), default=25,
                    help="episodes per jitted chunk / checkpoint (default 25)")
+    p.add_argument("--threads", type=_cli.positive_int("--threads"), default=None,
+                   help="threads the batch trains on, in shares of its agents (bit for bit "
+                        "one thread's training; default: every usable core)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--resume", action="store_true", help="continue from --out/checkpoints")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -247,7 +251,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     res = train_batch(configs, seeds, out_dir=args.out / "checkpoints", resume=args.resume,
                       progress=not args.no_progress, chunk_episodes=args.chunk,
-                      desc=f"sweep {args.model} ({len(configs)} agents)")
+                      desc=f"sweep {args.model} ({len(configs)} agents)",
+                      rollout_threads=args.threads or usable_cores())
     wall = time.perf_counter() - t0
     last100 = last_mean_return(res.returns)
     record = summarize(points, args.seeds, res.solved_episode, last100, args.episodes,

@@ -47,10 +47,12 @@ __all__ = ["ActorInputs", "CollectStages", "Collected", "CriticInputs", "Episode
 GROUP = 64
 
 
-def in_groups(fn):
+def in_groups(fn, *, pad_small: bool = False):
     """``fn`` (a function of arrays, one agent's), the same bit for bit under ``vmap`` in a
     batch of any size: a batch of more than :data:`GROUP` agents runs as a loop over groups
-    of :data:`GROUP` (the last padded, :func:`qjax.parallel.pad_batch`), each group vmapped.
+    of :data:`GROUP` (the last padded, :func:`qjax.parallel.pad_batch`), each group vmapped;
+    with ``pad_small`` a smaller batch too runs as one padded group (for a value whose
+    rounding differs between any two batch sizes, e.g. a norm over parameters).
 
     XLA's CPU code picks how to compute a reduction from its shape, and so from the batch
     size around it: the critic's value of one observation per agent (its last layer a
@@ -64,7 +66,7 @@ def in_groups(fn):
     @g.def_vmap
     def rule(axis_size, in_batched, *args):
         batched = jax.vmap(fn, jax.tree.map(lambda b: 0 if b else None, in_batched))
-        if axis_size <= GROUP:
+        if axis_size <= GROUP and not pad_small:
             out = batched(*args)
             return out, jax.tree.map(lambda _: True, out)
         leaves, tree = jax.tree.flatten(args)

@@ -26,7 +26,13 @@ import jax.numpy as jnp
 import optax
 from jax import lax
 
-from qjax.agents.acting import ActorInputs, Collected, CriticInputs, keeps_pqc_estimates
+from qjax.agents.acting import (
+    ActorInputs,
+    Collected,
+    CriticInputs,
+    in_groups,
+    keeps_pqc_estimates,
+)
 from qjax.agents.config import TrainConfig
 from qjax.agents.losses import weighted_actor_loss, weighted_critic_loss, weighted_entropy
 from qjax.agents.state import BlockLayout, EpisodeMetrics, TrainState
@@ -246,7 +252,7 @@ def make_update(config: TrainConfig, actor, critic, options: UpdateOptions | Non
             actor_opt=keep(new_actor_opt, state.actor_opt),
             critic_opt=keep(new_critic_opt, state.critic_opt),
             episode=episode, streak=col.streak, solved_episode=solved_episode)
-        theta, head_norm = actor_diagnostics(state.actor_params)
+        theta, head_norm = in_groups(actor_diagnostics, pad_small=True)(state.actor_params)
         metrics = EpisodeMetrics(ret=col.ret, length=col.length, actor_loss=g.actor_loss,
                                  critic_loss=g.critic_loss, solved=col.now_solved,
                                  entropy=col.entropy, max_abs_logit=col.max_abs_logit,
@@ -258,7 +264,9 @@ def make_update(config: TrainConfig, actor, critic, options: UpdateOptions | Non
 
 def actor_diagnostics(actor_params) -> tuple[jax.Array, jax.Array]:
     """``(θ wrapped to (-π, π], global L2 norm of the other parameters)`` of one actor
-    (θ NaN without a PQC)."""
+    (θ NaN without a PQC). The trainer computes it :func:`~qjax.agents.acting.in_groups`
+    with ``pad_small`` (XLA rounds the norm's sum differently at every batch size: 2-9 of
+    300 agents' norms moved in batches of 25, 50 or 64), so it is the same in any batch."""
     params = dict(actor_params["params"])
     theta = params.pop("theta", None)
     if theta is None:

@@ -418,6 +418,28 @@ def test_grouped_episode_equals_batched_episode():
     assert not _trees_equal(a.actor_params, state.actor_params)
 
 
+def test_actor_diagnostics_are_the_same_in_any_batch():
+    """The trainer's per-episode ``theta`` / ``head_norm`` (``in_groups`` with
+    ``pad_small``): 300 actors' diagnostics in one batch equal, bit for bit, the same actors'
+    in batches of 1, 25, 64 and 150 (plain ``vmap`` moves some norms' last bits here)."""
+    from qjax.agents.acting import in_groups
+    from qjax.agents.update import actor_diagnostics
+
+    for model in ("hybrid_exact", "classical"):
+        cfg = TINY.replace(model=model)
+        params = init_batch_for(cfg, list(range(300))).actor_params
+        scale = 1 + 0.37 * jax.random.normal(jax.random.key(1), (300,))
+        params = jax.tree.map(  # spread the norms: every agent's own scale
+            lambda x, s=scale: x * s.reshape((-1,) + (1,) * (x.ndim - 1)), params)
+        f = jax.jit(jax.vmap(in_groups(actor_diagnostics, pad_small=True)))
+        whole = f(params)
+        for n in (1, 25, 64, 150):
+            parts = [f(jax.tree.map(lambda x, a=a, n=n: x[a:a + n], params))
+                     for a in range(0, 300, n)]
+            joined = jax.tree.map(lambda *x: jnp.concatenate(x), *parts)
+            assert _trees_equal(joined, whole), (model, n)
+
+
 def test_compaction_floor():
     """``compact``: False never compacts; True compacts the hybrids (flat per-step cost
     below a dozen agents) to 12 agents and the classical model to 2; an integer is the
