@@ -25,17 +25,15 @@ from benchmarks._common import base_parser, fmt_ratio, time_call, write_json
 
 def _agents(ansatz: str, run, n: int):
     from qjax.agents import TrainConfig
-    from qjax.agents.checkpoint import load_agent
+    from qjax.transfer import load_agents
 
     if run is not None:
         import json
         from pathlib import Path
 
         seeds = json.loads((Path(run) / "run.json").read_text())["seeds"][:n]
-        cks = [load_agent(run, s) for s in seeds]
-        actor, _ = cks[0].config.make_models()
-        params = jax.tree.map(lambda *x: jnp.stack(x), *[c.actor_params for c in cks])
-        return actor, params, np.asarray(seeds)
+        batch = load_agents({0.0: run}, seeds)  # the key (f_train) is not used here
+        return batch.actor, batch.actor_params, np.asarray(seeds)
     cfg = TrainConfig(model="hybrid_ps", ansatz=ansatz, shots=1024)
     actor, _ = cfg.make_models()
     params = jax.vmap(lambda k: actor.init(k, jnp.zeros(4), jax.random.key(0)))(
