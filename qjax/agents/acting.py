@@ -177,7 +177,8 @@ def make_rollout(config: TrainConfig, actor):
     Resets the environment and acts with ``a_t = argmax(g_t + logits_t)`` (Gumbel noise
     ``g_t``: a sample of ``softmax(logits_t)``) until termination or ``max_steps``. Unbatched;
     under ``vmap`` with ``axis_name`` the loop runs until every agent of the batch is done
-    (after its end an agent's carry holds ``s_T`` and its steps are invalid).
+    (after its end an agent's carry holds ``s_T`` and its steps are invalid). With
+    ``finished`` the agent plays no step (its episode is empty, ``s_T`` the reset state).
     """
     env_params = config.env_params
     max_steps = env_params.max_steps
@@ -223,7 +224,8 @@ def make_rollout(config: TrainConfig, actor):
             entropy_sum=c.entropy_sum + entropy,
             max_abs_logit=jnp.maximum(c.max_abs_logit, big))
 
-    def rollout(actor_params, keys: EpisodeKeys, axis_name=None) -> Rollout:
+    def rollout(actor_params, keys: EpisodeKeys, axis_name=None,
+                finished: jax.Array | bool = False) -> Rollout:
         obs0, _ = reset(keys.reset, env_params)  # (the state is obs0 and step 0)
         zeros = functools.partial(jnp.zeros, dtype=obs0.dtype)
         empty = Transition(obs=zeros((t_pad, 4)), action=jnp.zeros((t_pad,), jnp.int32),
@@ -243,7 +245,7 @@ def make_rollout(config: TrainConfig, actor):
         # the loop stops once every agent of the batch is done (t_end <= max_steps)
         c = lax.while_loop(running, env_block, _Carry(
             t=jnp.zeros((), jnp.int32), obs=obs0,
-            done=jnp.zeros((), bool), traj=empty, entropy_sum=zeros(()),
+            done=jnp.asarray(finished, bool), traj=empty, entropy_sum=zeros(()),
             max_abs_logit=zeros(())))
         return Rollout(traj=c.traj, final_obs=c.obs, t_end=c.t, entropy_sum=c.entropy_sum,
                        max_abs_logit=c.max_abs_logit)
@@ -283,7 +285,7 @@ class Collected(NamedTuple):
         active: ``(n_blocks,)`` bool, blocks before the batch's longest episode ends.
         own_blocks: int32, blocks holding this agent's steps (0 once solved).
         ret, length: the episode's return and steps.
-        streak: consecutive perfect episodes including this one.
+        streak: consecutive perfect episodes including this one (kept once solved).
         now_solved: bool, solved at or before this episode (its update is skipped).
         entropy, max_abs_logit: the acting policy's mean entropy and largest ``|logit|``.
     """
@@ -331,9 +333,11 @@ def make_collect_stages(config: TrainConfig, actor, critic) -> CollectStages:
         return jax.vmap(functools.partial(jax.random.fold_in, key))(jnp.arange(n_blocks))
 
     def rollout(state: TrainState, axis_name=None) -> Rollout:
-        # COLLECT TRAJECTORY (actor only)
+        # COLLECT TRAJECTORY (actor only). A solved agent waiting in the batch to be
+        # compacted out plays nothing: its episodes are neither trained on nor recorded,
+        # and its frozen policy's long episodes would keep the batch's loop running.
         return run(state.actor_params, episode_keys(state.key_data, state.episode),
-                   axis_name)
+                   axis_name, finished=state.solved_episode >= 0)
 
     def finish(state: TrainState, ro: Rollout, t_end: jax.Array) -> Collected:
         hp = state.hparams
@@ -354,8 +358,9 @@ def make_collect_stages(config: TrainConfig, actor, critic) -> CollectStages:
 
         # SOLVED? (this episode's return completes the window): its update is skipped
         perfect = ret >= max_return - 0.5
-        streak = jnp.where(perfect, state.streak + 1, 0)
-        now_solved = (state.solved_episode >= 0) | (streak >= config.solve_window)
+        solved_before = state.solved_episode >= 0  # (it played nothing: streak kept)
+        streak = jnp.where(solved_before, state.streak, jnp.where(perfect, state.streak + 1, 0))
+        now_solved = solved_before | (streak >= config.solve_window)
 
         per_block = functools.partial(jnp.broadcast_to, shape=(n_blocks,))
         critic_in = CriticInputs(obs=blocked(traj.obs), keys=block_keys(keys.critic_pqc),

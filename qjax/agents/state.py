@@ -57,7 +57,7 @@ class TrainState:
         actor_opt, critic_opt: ``optax.scale_by_adam`` states.
         key_data: ``(2,)`` uint32, raw data of the agent's episode key (checkpointable).
         episode: int32, episodes played so far.
-        streak: int32, consecutive episodes at the maximum return.
+        streak: int32, consecutive episodes at the maximum return (kept once solved).
         solved_episode: int32, 1-based solve episode, -1 while unsolved.
         hparams: :class:`HParams`.
     """

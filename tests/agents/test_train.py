@@ -1,6 +1,7 @@
 """Vmapped training: freezing, reproducibility, batch independence, resume, learning,
 parameter-shift gradients of the actor loss, and bad input."""
 
+import functools
 import sys
 
 import jax
@@ -387,6 +388,46 @@ def test_packed_episode_equals_per_agent_episode(model):
     moved = [not _trees_equal(_row(a.actor_params, i), _row(state.actor_params, i))
              for i in range(8) if i != 3]
     assert all(moved)
+
+
+@pytest.mark.parametrize("model, seeds", [("classical", [0, 1, 5, 6, 7, 9]),
+                                         ("hybrid_exact", list(range(8)))])
+def test_a_solved_agent_plays_nothing_and_changes_nobody(model, seeds):
+    """A solved agent waiting in its batch (for compaction) plays no step: its episode is
+    empty, the batch's loop ends with the longest unsolved episode (the solved agent's
+    would have been longer), its state is kept (streak included), and every other agent's
+    episode and update are bit for bit those of the batch without it."""
+    from qjax.agents import make_train
+    from qjax.agents.train import _AXIS, agent_fns
+
+    cfg = TINY.replace(model=model, episode_seconds=2.0, block_steps=8)
+    trainer, fns = make_train(cfg), agent_fns(cfg)
+    state = init_batch_for(cfg, seeds)
+    for _ in range(2):
+        state, _ = trainer.episode(state)
+    rollout = jax.jit(jax.vmap(functools.partial(fns.stages.rollout, axis_name=_AXIS),
+                               axis_name=_AXIS))
+    played = np.asarray(rollout(state).traj.valid.sum(axis=1))
+    longest = int(np.argmax(played))
+    others = [i for i in range(len(seeds)) if i != longest]
+    assert played[longest] > played[others].max(), played  # its episode ran the loop
+    state = state.replace(solved_episode=state.solved_episode.at[longest].set(2),
+                          streak=state.streak.at[longest].set(3))
+
+    ro = rollout(state)
+    assert np.all(np.asarray(ro.t_end) == played[others].max())  # (the batch's loop)
+    assert not np.asarray(ro.traj.valid[longest]).any()
+    after, m = trainer.episode(state)
+    assert int(m.length[longest]) == 0 and float(m.ret[longest]) == 0.0
+    assert bool(m.solved[longest])
+    assert _trees_equal(
+        _row((after.actor_params, after.critic_params, after.actor_opt, after.streak),
+             longest),
+        _row((state.actor_params, state.critic_params, state.actor_opt, state.streak),
+             longest))
+    alone, m_alone = trainer.episode(jax.tree.map(lambda x: x[np.asarray(others)], state))
+    assert _trees_equal(jax.tree.map(lambda x: x[np.asarray(others)], (after, m)),
+                        (alone, m_alone))
 
 
 def test_grouped_episode_equals_batched_episode():
