@@ -23,8 +23,9 @@ Per episode (paper, Algorithm 1), one stage per module:
 
 Solved: at the first episode ``e`` (1-based) whose last ``solve_window`` episodes all reached
 the maximum return ``10 f``. From that episode on (its own update included) the agent's
-parameters and optimizer state are frozen inside the batch; it keeps acting (sampled
-actions, no updates), so its returns stay observable until the batch stops.
+parameters and optimizer state are frozen inside the batch, and from the next episode on
+it plays no step while it waits there to be compacted out (its returns after the solve are
+not recorded).
 """
 
 from __future__ import annotations
