@@ -128,8 +128,11 @@ def fresh_programs() -> None:
 
 
 def rollout_share(config: TrainConfig, state, repeats: int) -> float:
-    """The rollout stage's share of one episode, timed on ``state`` (the final batch)."""
+    """The rollout stage's share of one episode, timed on ``state`` (the final batch) with
+    every agent playing (its solved flags cleared: a solved agent plays no step)."""
     trainer = make_train(config)
+    state = state.replace(solved_episode=jnp.full_like(state.solved_episode, -1),
+                          streak=jnp.zeros_like(state.streak))
     jax.block_until_ready((trainer.collect(state), trainer.episode(state)))
     t_col = time_call(lambda: jax.block_until_ready(trainer.collect(state)),
                       repeats=repeats).median
@@ -154,8 +157,10 @@ def bench_model(model: str, config: TrainConfig, seeds: list[int], rates: dict,
     flop = steps * (fa + 3 * fa + 3 * fc)
     share = rollout_share(config, r.state, repeats)
     run_s = max(r.chunk_time_s - compile_s, 0.0)
-    # the rollout loop runs to each episode's longest agent (solved ones still act)
-    sequential = float(np.nansum(np.nanmax(r.filled_returns()[:, :r.episodes_run], axis=0)))
+    # the rollout loop runs to each episode's longest unsolved agent (solved ones play no
+    # step; their returns after the solve are NaN)
+    played = np.nan_to_num(r.returns[:, :r.episodes_run], nan=0.0)
+    sequential = float(played.max(axis=0).sum())
     circuits = steps * CIRCUITS_PER_STEP[model]
     row = {
         "model": model, "seeds": len(seeds), "episodes_run": r.episodes_run,
