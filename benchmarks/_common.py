@@ -71,13 +71,7 @@ def time_call(fn: Callable[[], Any], *, repeats: int = 5, warmup: int = 1) -> Ti
         raise ValueError(f"repeats must be >= 1, got {repeats}")
     for _ in range(warmup):
         fn()
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - t0)
-    return Timing(median=statistics.median(samples), best=min(samples), worst=max(samples),
-                  repeats=repeats, samples=tuple(samples))
+    return _timing([_per_call(fn, 1) for _ in range(repeats)])
 
 
 def _calls_per_sample(fn: Callable[[], Any], min_sample_s: float) -> int:

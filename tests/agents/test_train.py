@@ -409,7 +409,7 @@ def test_a_solved_agent_plays_nothing_and_changes_nobody(model, seeds):
                                axis_name=_AXIS))
     played = np.asarray(rollout(state).traj.valid.sum(axis=1))
     longest = int(np.argmax(played))
-    others = [i for i in range(len(seeds)) if i != longest]
+    others = np.array([i for i in range(len(seeds)) if i != longest])
     assert played[longest] > played[others].max(), played  # its episode ran the loop
     state = state.replace(solved_episode=state.solved_episode.at[longest].set(2),
                           streak=state.streak.at[longest].set(3))
@@ -425,9 +425,8 @@ def test_a_solved_agent_plays_nothing_and_changes_nobody(model, seeds):
              longest),
         _row((state.actor_params, state.critic_params, state.actor_opt, state.streak),
              longest))
-    alone, m_alone = trainer.episode(jax.tree.map(lambda x: x[np.asarray(others)], state))
-    assert _trees_equal(jax.tree.map(lambda x: x[np.asarray(others)], (after, m)),
-                        (alone, m_alone))
+    alone, m_alone = trainer.episode(jax.tree.map(lambda x: x[others], state))
+    assert _trees_equal(jax.tree.map(lambda x: x[others], (after, m)), (alone, m_alone))
 
 
 def test_grouped_episode_equals_batched_episode():
