@@ -552,7 +552,7 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             ``compact`` (the batch keeps its size).
         compact: once at most half the batch is unsolved, continue on a batch of only the
             unsolved agents (halving; one recompile per halving), down to
-            :func:`compaction_floor` (True: 12 agents for the hybrids, 2 for the classical
+            :func:`compaction_floor` (True: 24 agents for the hybrids, 2 for the classical
             model; an integer: that many; False: never). An agent's training does
             not depend on its batch or the batch's size: the same episodes, solve
             episodes and parameters bit for bit.
@@ -889,17 +889,21 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     return path
 
 
-#: Smallest batch compaction makes by default for the models with the packed update (the
-#: hybrids): below about a dozen agents their cost per loop step is flat (fixed per-step
-#: work, not per-agent arithmetic: ``hybrid_ps`` 16-22 us per step at 2-12 agents, 27 at
-#: 25, 50 at 50), so a smaller batch saves little while each new size is one more program
-#: to compile (about 11 s for ``hybrid_ps`` from an empty cache). ``benchmarks/README.md``.
-PACKED_COMPACT_MIN = 12
+#: Smallest batch the trainer gives a program of its own for the models with the packed
+#: update (the hybrids): compaction halves a hybrid batch down to this many agents and no
+#: further (:func:`compaction_floor`), and a hybrid batch on threads is split into shares of
+#: at least this many (:func:`packed_shares`). A hybrid loop step costs little less on
+#: fewer agents (``hybrid_ps``: 22, 16, 18, 21, 27, 50 us per step at 2, 3, 6, 12, 25, 50),
+#: while every batch size is one more program to trace, lower and read back from the cache
+#: (1-2 s) or, from an empty cache, to compile (about 5 s for ``hybrid_exact``, 13 s for
+#: ``hybrid_ps``): the study's 50-agent hybrids train faster with a floor of 24 than of 12,
+#: warm cache included (``benchmarks/README.md``).
+PACKED_COMPACT_MIN = 24
 
 #: Fewest agents in each share of a packed batch split over threads
-#: (:func:`packed_shares`): twice :data:`PACKED_COMPACT_MIN`, below which a hybrid batch's
-#: step cost is flat, so a share of fewer would cost about what the whole batch does.
-PACKED_SHARE_MIN = 2 * PACKED_COMPACT_MIN
+#: (:func:`packed_shares`): :data:`PACKED_COMPACT_MIN`, for the same reason (a share of
+#: fewer would cost about what a share of that many does).
+PACKED_SHARE_MIN = PACKED_COMPACT_MIN
 
 
 def compaction_floor(config: TrainConfig, compact: bool | int = True) -> int | None:

@@ -481,14 +481,15 @@ def test_actor_diagnostics_are_the_same_in_any_batch():
 
 
 def test_compaction_floor():
-    """``compact``: False never compacts; True compacts the hybrids (flat per-step cost
-    below a dozen agents) to 12 agents and the classical model to 2; an integer is the
-    floor itself, refused below the 2-agent minimum or when not an integer."""
+    """``compact``: False never compacts; True compacts the hybrids to 24 agents (a
+    smaller batch saves less than its program costs) and the classical model to 2; an
+    integer is the floor itself, refused below the 2-agent minimum or when not an
+    integer."""
     from qjax.agents.train import MIN_BATCH, PACKED_COMPACT_MIN, _bucket, compaction_floor
 
     hybrid, classical = TINY.replace(model="hybrid_ps"), TINY.replace(model="classical")
     assert compaction_floor(hybrid, False) is None
-    assert compaction_floor(hybrid, True) == PACKED_COMPACT_MIN == 12
+    assert compaction_floor(hybrid, True) == PACKED_COMPACT_MIN == 24
     assert compaction_floor(classical, True) == MIN_BATCH == 2
     assert compaction_floor(hybrid, 3) == 3
     for bad in (1, 0, 2.5, "4"):
