@@ -29,7 +29,9 @@ of each episode's batch) at the measured cost of one ``lax.while_loop`` iteratio
 With ``--grid``, a learning-rate grid (:data:`GRID_LR`, ``--grid-model``, default
 ``hybrid_exact``) times the seeds as one batch against the study's config on the seeds
 alone, the grid's points one after another, and the grid's batch size at the study's
-config (:func:`grid_study`).
+config (:func:`grid_study`), with each one-batch run's episode loop from its returns
+(:func:`loop_profile`: the loop's length against what a loop that let each agent play on
+without waiting for the others would run).
 
 With ``--transfer``, the same rows for the transfer study's training (``python -m
 experiments.transfer_matrix``'s paper recipe: ``hybrid_ps`` at 4096 shots, 10 seeds per
@@ -344,17 +346,39 @@ def transfer_study(args, rates: dict, clock: _CompileClock, repeats: int) -> dic
 GRID_LR = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 
 
-def _grid_run(run, clock: _CompileClock) -> dict:
-    """Wall time, compile time, useful agent-steps and episodes of one training call."""
+def loop_profile(returns: np.ndarray, chunk: int, block: int) -> dict:
+    """What a one-batch run's episode loop ran, from its ``(agents, episodes)`` returns (a
+    CartPole episode's length is its return; NaN: not played): ``loop_steps``, the loop's
+    length (each episode's loop runs until the batch's longest unsolved episode ends, a
+    solved agent playing nothing); ``chunk_sync_steps``, the least a loop could run in which
+    each agent plays its own episodes without waiting for the others but the batch meets at
+    every ``chunk`` episodes (the host's chunks: checkpoint, compaction, early exit), the
+    sum over chunks of the longest agent's steps in the chunk; ``longest_agent_steps``, the
+    least with no meeting at all (the agent that plays the most steps); and ``pairs``, the
+    packed update's (agent, block) pairs (each episode's ``ceil(length / block)``)."""
+    r = np.nan_to_num(np.asarray(returns, np.float64), nan=0.0)
+    chunks = [r[:, c:c + chunk].sum(axis=1).max() for c in range(0, r.shape[1], chunk)]
+    return {"loop_steps": float(r.max(axis=0).sum()), "chunk_sync_steps": float(sum(chunks)),
+            "longest_agent_steps": float(r.sum(axis=1).max()),
+            "pairs": float(np.ceil(r / block).sum())}
+
+
+def _grid_run(run, clock: _CompileClock, chunk: int | None = None) -> dict:
+    """Wall time, compile time, useful agent-steps and episodes of one training call; with
+    ``chunk`` (a one-batch run's chunk episodes) its :func:`loop_profile` too."""
     c0 = clock.total
     r = run()
     compile_s = clock.total - c0
     steps = float(np.nansum(r.returns))
     run_s = max(r.wall_time_s - compile_s, 0.0)
-    return {"agents": int(r.seeds.size), "wall_s": r.wall_time_s, "compile_s": compile_s,
-            "run_s": run_s, "episodes_run": r.episodes_run, "useful_agent_steps": steps,
-            "us_per_agent_step": run_s / steps * 1e6,
-            "ms_per_batch_episode": run_s / r.episodes_run * 1e3}
+    out = {"agents": int(r.seeds.size), "wall_s": r.wall_time_s, "compile_s": compile_s,
+           "run_s": run_s, "episodes_run": r.episodes_run, "useful_agent_steps": steps,
+           "us_per_agent_step": run_s / steps * 1e6,
+           "ms_per_batch_episode": run_s / r.episodes_run * 1e3}
+    if chunk is not None:
+        out["loop"] = loop_profile(r.returns, chunk, r.config.block_steps)
+        out["us_per_loop_step"] = run_s / out["loop"]["loop_steps"] * 1e6
+    return out
 
 
 def grid_study(args, seeds: list[int], clock: _CompileClock) -> dict:
@@ -371,11 +395,12 @@ def grid_study(args, seeds: list[int], clock: _CompileClock) -> dict:
     base = study_config(args.grid_model, args.episodes)
     kw = {"progress": False, "chunk_episodes": args.chunk}
     points = [base.replace(actor_lr=lr, critic_lr=lr) for lr in GRID_LR]
-    alone = _grid_run(lambda: train(base, seeds, **kw), clock)
+    alone = _grid_run(lambda: train(base, seeds, **kw), clock, args.chunk)
     grid = _grid_run(lambda: train_batch([c for c in points for _ in seeds],
-                                         seeds * len(points), **kw), clock)
+                                         seeds * len(points), **kw), clock, args.chunk)
     wide = _grid_run(lambda: train(base, list(range(len(points) * len(seeds))), **kw), clock)
-    separate = [_grid_run(lambda c=c: train(c, seeds, **kw), clock) for c in points]
+    separate = [_grid_run(lambda c=c: train(c, seeds, **kw), clock, args.chunk)
+                for c in points]
     threaded = {}
     if usable_cores() > 1:  # both again on the cores' threads (each its own programs)
         kw_t = dict(kw, rollout_threads=usable_cores())
@@ -388,6 +413,7 @@ def grid_study(args, seeds: list[int], clock: _CompileClock) -> dict:
         threaded["grid_over_alone_run"] = (threaded["grid"]["run_s"]
                                            / threaded["alone"]["run_s"])
     return {"model": args.grid_model, "lr": list(GRID_LR), "seeds": len(seeds),
+            "chunk": args.chunk,
             "alone": alone, "grid": grid, "same_config": wide, "separate": separate,
             "separate_wall_s": sum(r["wall_s"] for r in separate),
             "threaded": threaded,
@@ -622,6 +648,26 @@ def markdown_table(payload: dict) -> str:
                             f"| {r['wall_s']:.1f} | {r['compile_s']:.1f} "
                             f"| {r['useful_agent_steps']:.3g} | {r['episodes_run']} "
                             f"| {r['us_per_agent_step']:.2f} | {r['ms_per_batch_episode']:.1f} |")
+        if "loop" in g["grid"]:
+            rows.append("\nThe episode loops of the one-thread runs (from their returns, "
+                        "`benchmarks.floor.loop_profile`): the loop's length in steps, the "
+                        "least a loop could run if each agent played on without waiting "
+                        "for the others but the batch met at every chunk of "
+                        f"{g.get('chunk', 25)} episodes, the least with no meeting at all "
+                        "(the agent that plays the most steps), and the run time per loop "
+                        "step, the update included.\n\n"
+                        "| run | agents | loop steps | meeting every chunk | longest agent "
+                        "| useful agent-steps | (agent, block) pairs | us per loop step |\n"
+                        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+            loops = [("the study's config", g["alone"]), ("the grid, one batch", g["grid"])]
+            loops += [(f"the grid's lr {lr:g} alone", r)
+                      for lr, r in zip(g["lr"], g["separate"], strict=True)]
+            for label, r in loops:
+                lp = r["loop"]
+                rows.append(f"| {label} | {r['agents']} | {lp['loop_steps']:.3g} "
+                            f"| {lp['chunk_sync_steps']:.3g} | {lp['longest_agent_steps']:.3g} "
+                            f"| {r['useful_agent_steps']:.3g} | {lp['pairs']:.3g} "
+                            f"| {r['us_per_loop_step']:.1f} |")
         if t:
             rows.append(f"\nOn {t['threads']} threads (`train_batch(rollout_threads="
                         f"{t['threads']})`, the batch's chunks on shares of its agents) the "

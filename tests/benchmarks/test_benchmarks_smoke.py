@@ -174,6 +174,11 @@ def test_floor_quick(tmp_path):
     assert g["steps_ratio"] == pytest.approx(g["grid"]["useful_agent_steps"]
                                              / g["alone"]["useful_agent_steps"])
     assert "A learning-rate grid as one batch" in floor.markdown_table(doc)
+    for r in [g["alone"], g["grid"], *g["separate"]]:  # the loops' lengths and bounds
+        lp = r["loop"]
+        assert lp["longest_agent_steps"] <= lp["chunk_sync_steps"] <= lp["loop_steps"]
+        assert lp["loop_steps"] * r["agents"] >= r["useful_agent_steps"] >= lp["loop_steps"]
+    assert "meeting every chunk" in floor.markdown_table(doc)
     assert set(doc["split"]["models"]) == {"classical", "hybrid_exact"}
     assert "concurrent batches of its seeds" in floor.markdown_table(doc)
     row = doc["models"]["classical"]
@@ -235,3 +240,19 @@ def test_time_pair_alternates_the_peers_in_samples_of_many_calls(monkeypatch):
     assert alone.b is None and np.isnan(alone.ratio) and alone.a.repeats == 2
     with pytest.raises(ValueError, match="repeats"):
         _common.time_pair(peer("a", 1e-3), None, repeats=0)
+
+
+def test_loop_profile():
+    """A one-batch run's loop length and its bounds from the returns (length = return;
+    NaN = not played), against sums written out by hand for three agents, four episodes,
+    chunks of two."""
+    from benchmarks.floor import loop_profile
+
+    returns = np.array([[10, 500, 500, np.nan],   # solved after episode 3
+                        [20, 30, 40, 50],
+                        [60, 5, 120, 101]])
+    lp = loop_profile(returns, chunk=2, block=50)
+    assert lp["loop_steps"] == 60 + 500 + 500 + 101  # each episode's longest
+    assert lp["chunk_sync_steps"] == max(510, 50, 65) + max(500, 90, 221)
+    assert lp["longest_agent_steps"] == 1010
+    assert lp["pairs"] == (1 + 10 + 10) + (1 + 1 + 1 + 1) + (2 + 1 + 3 + 3)
