@@ -345,6 +345,10 @@ def transfer_study(args, rates: dict, clock: _CompileClock, repeats: int) -> dic
 #: The learning rates of ``--grid`` (both networks), the hybrid models' tuned 0.05 among them.
 GRID_LR = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 
+#: Episodes the agents of :func:`width_curve` train before its timing (a few steps to the
+#: cap, as in the grid's early episodes).
+WIDTH_WARM_EPISODES = 60
+
 
 def loop_profile(returns: np.ndarray, chunk: int, block: int) -> dict:
     """What a one-batch run's episode loop ran, from its ``(agents, episodes)`` returns (a
@@ -381,7 +385,36 @@ def _grid_run(run, clock: _CompileClock, chunk: int | None = None) -> dict:
     return out
 
 
-def grid_study(args, seeds: list[int], clock: _CompileClock) -> dict:
+def width_curve(config: TrainConfig, widths: tuple[int, ...], warm_episodes: int,
+                repeats: int) -> list[dict]:
+    """One episode's cost per step of its loop at each batch width: ``max(widths)`` agents
+    of ``config`` (seeds 0, 1, ...) trained ``warm_episodes`` episodes as one batch (their
+    episodes then run from a few steps to the cap), then for the first ``n`` of them the
+    rollout stage alone and the whole episode (the rollout and the update) timed, per step
+    of the episode's loop (the longest of their episodes) and, for the rollout, per
+    agent-step the loop ran (``n`` per loop step)."""
+    trainer = make_train(config)
+    state = init_batch([config] * max(widths), list(range(max(widths))))
+    for _ in range(warm_episodes):
+        state, _ = trainer.episode(state)
+    rows = []
+    for n in widths:
+        sub = jax.tree.map(lambda x, n=n: x[:n], state)
+        lengths = np.asarray(trainer.collect(sub).length)
+        t_col = time_call(lambda sub=sub: jax.block_until_ready(trainer.collect(sub)),
+                          repeats=repeats).median
+        t_ep = time_call(lambda sub=sub: jax.block_until_ready(trainer.episode(sub)),
+                         repeats=repeats).median
+        loop = int(lengths.max())
+        rows.append({"agents": n, "loop_steps": loop, "useful_agent_steps": int(lengths.sum()),
+                     "rollout_us_per_loop_step": t_col / loop * 1e6,
+                     "update_us_per_loop_step": max(t_ep - t_col, 0.0) / loop * 1e6,
+                     "episode_us_per_loop_step": t_ep / loop * 1e6,
+                     "rollout_ns_per_agent_step": t_col / (loop * n) * 1e9})
+    return rows
+
+
+def grid_study(args, seeds: list[int], clock: _CompileClock, repeats: int) -> dict:
     """``--grid``: a hyperparameter grid as one batch. :data:`GRID_LR` x the seeds in one
     :func:`qjax.agents.train_batch` call, against the study's config on the seeds alone
     (the 50-agent run), against the grid's points trained one after another (what the one
@@ -412,8 +445,12 @@ def grid_study(args, seeds: list[int], clock: _CompileClock) -> dict:
         threaded["grid_over_alone"] = threaded["grid"]["wall_s"] / threaded["alone"]["wall_s"]
         threaded["grid_over_alone_run"] = (threaded["grid"]["run_s"]
                                            / threaded["alone"]["run_s"])
+    n, wide_n = len(seeds), len(points) * len(seeds)  # the shares and batches above
+    widths = tuple(sorted({max(n // 2, 1), n, max(wide_n // 2, 1), wide_n}))
+    curve = width_curve(base, widths, min(WIDTH_WARM_EPISODES, args.episodes), repeats)
     return {"model": args.grid_model, "lr": list(GRID_LR), "seeds": len(seeds),
-            "chunk": args.chunk,
+            "chunk": args.chunk, "width_curve": curve,
+            "width_warm_episodes": min(WIDTH_WARM_EPISODES, args.episodes),
             "alone": alone, "grid": grid, "same_config": wide, "separate": separate,
             "separate_wall_s": sum(r["wall_s"] for r in separate),
             "threaded": threaded,
@@ -527,7 +564,7 @@ def main(argv=None) -> dict:
         print(f"[floor] transfer study the CLI's way: training {t['train_s']:.1f} s, "
               f"inference {t['inference_s']:.1f} s, total {t['total_s']:.1f} s", flush=True)
     if args.grid:
-        payload["grid"] = g = grid_study(args, seeds, clock)
+        payload["grid"] = g = grid_study(args, seeds, clock, repeats)
         for name in ("alone", "grid", "same_config"):
             r = g[name]
             print(f"[floor] grid pass, {name}: {r['agents']} agents, wall {r['wall_s']:.1f} s "
@@ -668,6 +705,21 @@ def markdown_table(payload: dict) -> str:
                             f"| {lp['chunk_sync_steps']:.3g} | {lp['longest_agent_steps']:.3g} "
                             f"| {r['useful_agent_steps']:.3g} | {lp['pairs']:.3g} "
                             f"| {r['us_per_loop_step']:.1f} |")
+        if "width_curve" in g:
+            curve = g["width_curve"]
+            rows.append(f"\nOne episode at each batch width (`benchmarks.floor.width_curve`: "
+                        f"{curve[-1]['agents']} agents of the study's config trained "
+                        f"{g['width_warm_episodes']} episodes as one batch, then the first n of "
+                        "them, one thread), per step of the episode's loop:\n\n"
+                        "| agents | loop steps | rollout us per loop step | rollout ns per agent per "
+                        "loop step | update us per loop step | episode us per loop step |\n"
+                        "| ---: | ---: | ---: | ---: | ---: | ---: |")
+            for c in curve:
+                rows.append(f"| {c['agents']} | {c['loop_steps']} "
+                            f"| {c['rollout_us_per_loop_step']:.1f} "
+                            f"| {c['rollout_ns_per_agent_step']:.0f} "
+                            f"| {c['update_us_per_loop_step']:.1f} "
+                            f"| {c['episode_us_per_loop_step']:.1f} |")
         if t:
             rows.append(f"\nOn {t['threads']} threads (`train_batch(rollout_threads="
                         f"{t['threads']})`, the batch's chunks on shares of its agents) the "

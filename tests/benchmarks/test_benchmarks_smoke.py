@@ -179,6 +179,12 @@ def test_floor_quick(tmp_path):
         assert lp["longest_agent_steps"] <= lp["chunk_sync_steps"] <= lp["loop_steps"]
         assert lp["loop_steps"] * r["agents"] >= r["useful_agent_steps"] >= lp["loop_steps"]
     assert "meeting every chunk" in floor.markdown_table(doc)
+    widths = [c["agents"] for c in g["width_curve"]]  # the shares' and batches' widths
+    assert widths == [1, 2, 6, 12]
+    for c in g["width_curve"]:
+        assert c["rollout_us_per_loop_step"] > 0 and c["episode_us_per_loop_step"] > 0
+        assert c["loop_steps"] * c["agents"] >= c["useful_agent_steps"] >= c["loop_steps"]
+    assert "One episode at each batch width" in floor.markdown_table(doc)
     assert set(doc["split"]["models"]) == {"classical", "hybrid_exact"}
     assert "concurrent batches of its seeds" in floor.markdown_table(doc)
     row = doc["models"]["classical"]
