@@ -391,8 +391,9 @@ def width_curve(config: TrainConfig, widths: tuple[int, ...], warm_episodes: int
     of ``config`` (seeds 0, 1, ...) trained ``warm_episodes`` episodes as one batch (their
     episodes then run from a few steps to the cap), then for the first ``n`` of them the
     rollout stage alone and the whole episode (the rollout and the update) timed, per step
-    of the episode's loop (the longest of their episodes) and, for the rollout, per
-    agent-step the loop ran (``n`` per loop step)."""
+    of the episode's loop (the longest of their episodes), for the rollout per agent-step
+    the loop ran (``n`` per loop step), and for the update per (agent, block) pair of the
+    packed update (each episode's ``ceil(length / block)``)."""
     trainer = make_train(config)
     state = init_batch([config] * max(widths), list(range(max(widths))))
     for _ in range(warm_episodes):
@@ -406,7 +407,9 @@ def width_curve(config: TrainConfig, widths: tuple[int, ...], warm_episodes: int
         t_ep = time_call(lambda sub=sub: jax.block_until_ready(trainer.episode(sub)),
                          repeats=repeats).median
         loop = int(lengths.max())
+        pairs = int(np.ceil(lengths / config.block_steps).sum())
         rows.append({"agents": n, "loop_steps": loop, "useful_agent_steps": int(lengths.sum()),
+                     "pairs": pairs, "update_us_per_pair": max(t_ep - t_col, 0.0) / pairs * 1e6,
                      "rollout_us_per_loop_step": t_col / loop * 1e6,
                      "update_us_per_loop_step": max(t_ep - t_col, 0.0) / loop * 1e6,
                      "episode_us_per_loop_step": t_ep / loop * 1e6,
@@ -711,13 +714,16 @@ def markdown_table(payload: dict) -> str:
                         f"{curve[-1]['agents']} agents of the study's config trained "
                         f"{g['width_warm_episodes']} episodes as one batch, then the first n of "
                         "them, one thread), per step of the episode's loop:\n\n"
-                        "| agents | loop steps | rollout us per loop step | rollout ns per agent per "
-                        "loop step | update us per loop step | episode us per loop step |\n"
-                        "| ---: | ---: | ---: | ---: | ---: | ---: |")
+                        "| agents | loop steps | useful agent-steps | rollout us per loop step "
+                        "| rollout ns per agent per loop step | (agent, block) pairs "
+                        "| update us per pair | update us per loop step "
+                        "| episode us per loop step |\n"
+                        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
             for c in curve:
-                rows.append(f"| {c['agents']} | {c['loop_steps']} "
+                rows.append(f"| {c['agents']} | {c['loop_steps']} | {c['useful_agent_steps']} "
                             f"| {c['rollout_us_per_loop_step']:.1f} "
                             f"| {c['rollout_ns_per_agent_step']:.0f} "
+                            f"| {c['pairs']} | {c['update_us_per_pair']:.1f} "
                             f"| {c['update_us_per_loop_step']:.1f} "
                             f"| {c['episode_us_per_loop_step']:.1f} |")
         if t:

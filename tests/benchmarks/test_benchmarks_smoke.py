@@ -184,6 +184,7 @@ def test_floor_quick(tmp_path):
     for c in g["width_curve"]:
         assert c["rollout_us_per_loop_step"] > 0 and c["episode_us_per_loop_step"] > 0
         assert c["loop_steps"] * c["agents"] >= c["useful_agent_steps"] >= c["loop_steps"]
+        assert 0 < c["pairs"] <= c["useful_agent_steps"] and c["update_us_per_pair"] > 0
     assert "One episode at each batch width" in floor.markdown_table(doc)
     assert set(doc["split"]["models"]) == {"classical", "hybrid_exact"}
     assert "concurrent batches of its seeds" in floor.markdown_table(doc)
