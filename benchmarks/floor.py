@@ -31,7 +31,9 @@ With ``--grid``, a learning-rate grid (:data:`GRID_LR`, ``--grid-model``, defaul
 alone, the grid's points one after another, and the grid's batch size at the study's
 config (:func:`grid_study`), with each one-batch run's episode loop from its returns
 (:func:`loop_profile`: the loop's length against what a loop that let each agent play on
-without waiting for the others would run).
+without waiting for the others would run) and one episode timed at the shares' and
+batches' widths (:func:`width_curve`: the rollout per agent per loop step, the update per
+(agent, block) pair).
 
 With ``--transfer``, the same rows for the transfer study's training (``python -m
 experiments.transfer_matrix``'s paper recipe: ``hybrid_ps`` at 4096 shots, 10 seeds per
