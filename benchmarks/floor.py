@@ -408,12 +408,12 @@ def width_curve(config: TrainConfig, widths: tuple[int, ...], warm_episodes: int
                           repeats=repeats).median
         t_ep = time_call(lambda sub=sub: jax.block_until_ready(trainer.episode(sub)),
                          repeats=repeats).median
-        loop = int(lengths.max())
-        pairs = int(np.ceil(lengths / config.block_steps).sum())
+        lp = loop_profile(lengths[:, None], 1, config.block_steps)  # one episode
+        loop, pairs, t_up = int(lp["loop_steps"]), int(lp["pairs"]), max(t_ep - t_col, 0.0)
         rows.append({"agents": n, "loop_steps": loop, "useful_agent_steps": int(lengths.sum()),
-                     "pairs": pairs, "update_us_per_pair": max(t_ep - t_col, 0.0) / pairs * 1e6,
+                     "pairs": pairs, "update_us_per_pair": t_up / pairs * 1e6,
                      "rollout_us_per_loop_step": t_col / loop * 1e6,
-                     "update_us_per_loop_step": max(t_ep - t_col, 0.0) / loop * 1e6,
+                     "update_us_per_loop_step": t_up / loop * 1e6,
                      "episode_us_per_loop_step": t_ep / loop * 1e6,
                      "rollout_ns_per_agent_step": t_col / (loop * n) * 1e9})
     return rows
@@ -695,7 +695,7 @@ def markdown_table(payload: dict) -> str:
                         "`benchmarks.floor.loop_profile`): the loop's length in steps, the "
                         "least a loop could run if each agent played on without waiting "
                         "for the others but the batch met at every chunk of "
-                        f"{g.get('chunk', 25)} episodes, the least with no meeting at all "
+                        f"{g['chunk']} episodes, the least with no meeting at all "
                         "(the agent that plays the most steps), and the run time per loop "
                         "step, the update included.\n\n"
                         "| run | agents | loop steps | meeting every chunk | longest agent "
