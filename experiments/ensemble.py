@@ -255,7 +255,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--critic-lr", type=_cli.positive_float("--critic-lr"), default=None,
                    help="override the tuned critic learning rate (all models)")
     p.add_argument("--chunk", type=_cli.positive_int("--chunk", hi=INT32_MAX), default=25,
-                   help="episodes per jitted chunk / checkpoint (default 25)")
+                   help="episodes per jitted chunk (default 25)")
+    p.add_argument("--checkpoint-every", type=_cli.number("--checkpoint-every", lo=0.0),
+                   default=CHECKPOINT_EVERY_S, metavar="SECONDS",
+                   help="checkpoint a chunk once this many seconds have passed since the "
+                        "last checkpoint; the last chunk, and the newest one when training "
+                        "stops on an error or Ctrl-C, always (default "
+                        f"{CHECKPOINT_EVERY_S:g}; 0: every chunk)")
     p.add_argument("--out", type=Path, default=Path("runs/ensemble"),
                    help="output directory (default runs/ensemble)")
     p.add_argument("--resume", action="store_true",
@@ -310,6 +316,12 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 #: Batches per model without ``--split`` (consecutive seeds, trained at once).
 DEFAULT_SPLIT = {"classical": 2}
+
+
+#: Default seconds between chunk checkpoints (``--checkpoint-every``): a checkpoint of
+#: every 25-episode chunk took about a third of the study's wall time on the 2-core machine
+#: (``benchmarks/README.md``); a killed run loses at most this much training.
+CHECKPOINT_EVERY_S = 30.0
 
 
 def default_split(models, n_seeds: int) -> dict[str, int]:
@@ -674,7 +686,7 @@ def _train_models(configs: dict, args: argparse.Namespace, mesh) -> tuple[dict, 
     unsharded: the models run at once on ``--jobs`` threads
     (:func:`qjax.parallel.train_concurrently`); sharded or multi-process: one after another."""
     kw = {"resume": args.resume, "progress": jax.process_index() == 0 and not args.no_progress,
-          "chunk_episodes": args.chunk}
+          "chunk_episodes": args.chunk, "checkpoint_every_s": args.checkpoint_every}
     results, wall = {}, {}
     if mesh is None and jax.process_count() == 1:
         results = train_at_once(configs, args.seeds, args.split, out=args.out,

@@ -38,6 +38,7 @@ import os
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
@@ -532,7 +533,7 @@ class EnsembleResult:
 def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bool = False,
           progress: bool = True, chunk_episodes: int = 50, sharding=None,
           compact: bool | int = True, desc: str | None = None, stop=None,
-          rollout_threads: int = 1) -> EnsembleResult:
+          rollout_threads: int = 1, checkpoint_every_s: float = 0.0) -> EnsembleResult:
     """Train one agent per seed, all seeds in one vmapped, jitted batch.
 
     Args:
@@ -547,6 +548,13 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
         progress: show progress (episodes done, agents solved, elapsed time): a tqdm bar on
             a terminal, else one line per chunk on stderr.
         chunk_episodes: episodes per jitted chunk (checkpoint and early-exit granularity).
+        checkpoint_every_s: with ``out_dir``, checkpoint a chunk only once this many
+            seconds have passed since the last chunk checkpoint (0, the default: every
+            chunk); the last chunk, a chunk after which the run stops, and, when training
+            ends on an error or an interrupt, the newest chunk not yet written are always
+            checkpointed, so only a killed process (no Python left to write) loses more
+            than its current chunk: at most this many seconds. The results do not depend
+            on it.
         sharding: optional ``jax.sharding.Sharding`` for the seed axis; the batched state is
             ``jax.device_put`` onto it (every leaf has the seed axis leading). Disables
             ``compact`` (the batch keeps its size).
@@ -578,7 +586,8 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
     return train_batch([config] * len(seeds), seeds, out_dir=out_dir, resume=resume,
                        progress=progress, chunk_episodes=chunk_episodes, sharding=sharding,
                        compact=compact, desc=desc, stop=stop,
-                       rollout_threads=rollout_threads)
+                       rollout_threads=rollout_threads,
+                       checkpoint_every_s=checkpoint_every_s)
 
 
 class TrainingStopped(KeyboardInterrupt):
@@ -693,23 +702,47 @@ class _Saver:
     agents before the chunk that marks them saved) and an error of one is raised by the
     next :meth:`save` or by :meth:`wait`. A run interrupted or crashed while a save is in
     flight resumes from the chunk before it.
+
+    With ``every_s`` > 0 a chunk is checkpointed only once ``every_s`` seconds have passed
+    since the last checkpoint (and always the last chunk, and a chunk after which the run
+    stops); :meth:`save_skipped` writes the newest chunk that was not, for a run that ends
+    on an error or an interrupt.
     """
 
-    def __init__(self, out_dir, configs, seeds):
+    def __init__(self, out_dir, configs, seeds, every_s: float = 0.0):
         self.out_dir, self.configs, self.seeds = out_dir, configs, seeds
+        self.every_s = every_s
         self._pending = None
         self._pool = None
+        self._last = time.perf_counter()
+        self._skipped = None  # (state, returns, saved) of the newest chunk not written
 
-    def save(self, state, record: _Record, saved, final: bool) -> np.ndarray:
+    def save(self, state, record: _Record, saved, final: bool, force: bool = False
+             ) -> np.ndarray:
+        if not (final or force or time.perf_counter() - self._last >= self.every_s):
+            self._skipped = (state, np.array(record.returns), saved)
+            return saved
+        return self._queue(state, np.array(record.returns), saved, final)
+
+    def save_skipped(self) -> None:
+        """Write the newest chunk :meth:`save` skipped, if any (then wait for it)."""
+        if self._skipped is not None:
+            skipped, self._skipped = self._skipped, None
+            self._queue(*skipped, final=False)
+            self.wait()
+
+    def _queue(self, state, returns, saved, final: bool) -> np.ndarray:
+        self._skipped = None
         solved_ep = np.asarray(state.solved_episode)
         to_save = ((solved_ep >= 0) | final) & ~saved
         saved = saved | to_save
         self.wait()
         if self._pool is None:
             self._pool = concurrent.futures.ThreadPoolExecutor(1, "qjax-checkpoint")
-        # the state's arrays are immutable; the record's returns are written in place
-        self._pending = self._pool.submit(self._write, state, np.array(record.returns),
-                                          solved_ep, np.flatnonzero(to_save), saved)
+        # the state's arrays are immutable; the returns are the caller's copy
+        self._pending = self._pool.submit(self._write, state, returns, solved_ep,
+                                          np.flatnonzero(to_save), saved)
+        self._last = time.perf_counter()
         return saved
 
     def _write(self, state, returns, solved_ep, new, saved):
@@ -760,7 +793,7 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
                 resume: bool = False, progress: bool = True, chunk_episodes: int = 50,
                 sharding=None, compact: bool | int = True,
                 desc: str | None = None, stop=None,
-                rollout_threads: int = 1) -> EnsembleResult:
+                rollout_threads: int = 1, checkpoint_every_s: float = 0.0) -> EnsembleResult:
     """Like :func:`train`, but agent ``i`` has its own config ``configs[i]``.
 
     The configs may differ only in the array-leaf hyperparameters (``actor_lr``,
@@ -771,6 +804,7 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
     """
     configs = list(configs)
     seeds = _check_batch(configs, seeds, chunk_episodes)
+    checkpoint_every_s = validate.number(checkpoint_every_s, "checkpoint_every_s", lo=0.0)
     enable_compilation_cache()
     n, n_episodes = len(seeds), configs[0].episodes
     t0 = time.perf_counter()
@@ -788,7 +822,8 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
     # the chunk's distinct agents; its padded batch size (never 1: see MIN_BATCH)
     members, size = np.arange(n), max(n, MIN_BATCH)
     chunk_s = 0.0
-    saver = _Saver(out_dir, configs, seeds) if out_dir is not None else None
+    saver = (_Saver(out_dir, configs, seeds, checkpoint_every_s) if out_dir is not None
+             else None)
     ahead: dict[int, Any] = {}  # batch size -> its program compiling on a spare core
     try:
         while done < n_episodes and not solved.all():
@@ -812,12 +847,22 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
             solved_ep = np.asarray(state.solved_episode)
             solved = solved_ep >= 0
             record.drop_after_solve(solved_ep)
+            stopping = stop is not None and stop.is_set()
             if saver is not None:
-                saved = saver.save(state, record, saved, final=done >= n_episodes or solved.all())
+                saved = saver.save(state, record, saved,
+                                   final=done >= n_episodes or solved.all(), force=stopping)
             bar.update(done, m, int(solved.sum()))
-            if stop is not None and stop.is_set() and done < n_episodes and not solved.all():
+            if stopping and done < n_episodes and not solved.all():
                 bar.close()
                 raise TrainingStopped(f"stopped at episode {done}")
+    except BaseException:
+        if saver is not None:  # the newest chunk not yet checkpointed, then the error
+            try:
+                saver.save_skipped()
+            except Exception as e:  # noqa: BLE001 (the error that stopped the run wins)
+                warnings.warn(f"could not checkpoint the last chunk: {e}", RuntimeWarning,
+                              stacklevel=2)
+        raise
     finally:
         if saver is not None:  # (on an error too: the queued save lands first)
             saver.close()

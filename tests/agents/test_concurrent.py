@@ -1,6 +1,7 @@
 """Concurrent training runs (:func:`qjax.parallel.train_concurrently`): each run's result is
 the one it has alone, bit for bit; a failing or interrupted run stops the others after a
-checkpoint, and they resume to the uninterrupted result."""
+checkpoint, and they resume to the uninterrupted result. The checkpoint interval
+(``checkpoint_every_s``): the chunks it skips cost nothing but time on a resume."""
 
 import jax
 import numpy as np
@@ -98,3 +99,62 @@ def test_split_run_joins_its_parts_in_seed_order(tmp_path):
             for k in (0, 1)] == [True, True]
     with pytest.raises(ValueError, match=r"parts must be an integer in \[1, 5\], got 6"):
         parallel.train_split(EXACT, seeds, parts=6)
+
+
+# --------------------------------------------------------- checkpoint interval
+def _chunk_steps(out_dir) -> list[int]:
+    return sorted(int(p.name) for p in (out_dir / "state").iterdir() if p.name.isdigit())
+
+
+def test_a_checkpoint_interval_writes_the_last_chunk_and_resumes_to_the_same_result(
+        tmp_path, alone):
+    # every chunk takes well under an hour: only the last is checkpointed
+    got = train(EXACT, SEEDS, out_dir=tmp_path / "r", progress=False, chunk_episodes=4,
+                checkpoint_every_s=3600.0)
+    assert_same_result(got, alone[1])
+    assert _chunk_steps(tmp_path / "r") == [got.episodes_run]
+    assert ckpt_mod.run_status(tmp_path / "r").complete
+    again = train(EXACT, SEEDS, out_dir=tmp_path / "r", progress=False, chunk_episodes=4,
+                  checkpoint_every_s=3600.0, resume=True)
+    assert_same_result(again, alone[1])
+
+
+def test_a_run_ending_on_an_error_checkpoints_its_newest_chunk_and_resumes(
+        tmp_path, monkeypatch, alone):
+    import importlib
+
+    train_mod = importlib.import_module("qjax.agents.train")  # (the module, not train)
+    real = train_mod._Progress.update
+
+    def fail_at_12(self, done, m, n_solved):
+        real(self, done, m, n_solved)
+        if done == 12:
+            raise OSError("host lost (injected)")
+
+    monkeypatch.setattr(train_mod._Progress, "update", fail_at_12)
+    with pytest.raises(OSError, match="injected"):
+        train(EXACT, SEEDS, out_dir=tmp_path / "r", progress=False, chunk_episodes=4,
+              checkpoint_every_s=3600.0)
+    monkeypatch.undo()
+    # the chunks before were skipped by the interval; the newest one is on disk
+    assert _chunk_steps(tmp_path / "r") == [12]
+    resumed = train(EXACT, SEEDS, out_dir=tmp_path / "r", progress=False, chunk_episodes=4,
+                    resume=True)
+    assert_same_result(resumed, alone[1])
+
+
+def test_a_stopped_run_checkpoints_its_chunk_despite_the_interval(tmp_path):
+    import threading
+
+    stop = threading.Event()
+    stop.set()
+    with pytest.raises(TrainingStopped):
+        train(EXACT, SEEDS, out_dir=tmp_path / "r", progress=False, chunk_episodes=4,
+              stop=stop, checkpoint_every_s=3600.0)
+    assert ckpt_mod.run_status(tmp_path / "r").episodes_done == 4
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), "30"])
+def test_a_bad_checkpoint_interval_is_refused(bad):
+    with pytest.raises(ValueError, match="checkpoint_every_s must be"):
+        train(EXACT, SEEDS, progress=False, checkpoint_every_s=bad)

@@ -29,8 +29,10 @@ CHUNK = 2
 
 #: The ensemble CLI on the tiny config of tests/experiments/test_ensemble_cli.py (shares
 #: its compilation): 5-step episodes, chunks of 2 episodes (checkpoints at 2, 4, 6).
+# (a chunk checkpoint after every chunk: these runs' faults hit the checkpoint files)
 CLI_TINY = ["--seeds", "2", "--models", "hybrid_exact", "--episodes", "6",
-            "--episode-seconds", "0.1", "--chunk", "2", "--no-progress"]
+            "--episode-seconds", "0.1", "--chunk", "2", "--no-progress",
+            "--checkpoint-every", "0"]
 
 
 def train_tiny(out_dir=None, *, resume=False):
