@@ -49,6 +49,23 @@ def number(name: str, **limits):
     return arg(validate.parse_float, name, **limits)
 
 
+#: Default seconds between chunk checkpoints of the training CLIs (``--checkpoint-every``):
+#: a checkpoint after every 25-episode chunk took about a third of the ensemble study's
+#: wall time on the 2-core machine (``benchmarks/README.md``); a killed run loses at most
+#: this much training.
+CHECKPOINT_EVERY_S = 30.0
+
+
+def add_checkpoint_flag(p: argparse.ArgumentParser) -> None:
+    """``--checkpoint-every SECONDS`` (:func:`qjax.agents.train`'s ``checkpoint_every_s``)."""
+    p.add_argument("--checkpoint-every", type=number("--checkpoint-every", lo=0.0),
+                   default=CHECKPOINT_EVERY_S, metavar="SECONDS",
+                   help="checkpoint a chunk once this many seconds have passed since the "
+                        "last checkpoint; the last chunk, and the newest one when training "
+                        "stops on an error or Ctrl-C, always (default "
+                        f"{CHECKPOINT_EVERY_S:g}; 0: every chunk)")
+
+
 def ansatz(text: str) -> str:
     """An ``--ansatz`` value: a preset name or ``NAME:N`` for N qubits
     (:func:`qjax.models.ansatz.parse_spec` checks it)."""

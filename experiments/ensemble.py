@@ -256,12 +256,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="override the tuned critic learning rate (all models)")
     p.add_argument("--chunk", type=_cli.positive_int("--chunk", hi=INT32_MAX), default=25,
                    help="episodes per jitted chunk (default 25)")
-    p.add_argument("--checkpoint-every", type=_cli.number("--checkpoint-every", lo=0.0),
-                   default=CHECKPOINT_EVERY_S, metavar="SECONDS",
-                   help="checkpoint a chunk once this many seconds have passed since the "
-                        "last checkpoint; the last chunk, and the newest one when training "
-                        "stops on an error or Ctrl-C, always (default "
-                        f"{CHECKPOINT_EVERY_S:g}; 0: every chunk)")
+    _cli.add_checkpoint_flag(p)
     p.add_argument("--out", type=Path, default=Path("runs/ensemble"),
                    help="output directory (default runs/ensemble)")
     p.add_argument("--resume", action="store_true",
@@ -316,12 +311,6 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 #: Batches per model without ``--split`` (consecutive seeds, trained at once).
 DEFAULT_SPLIT = {"classical": 2}
-
-
-#: Default seconds between chunk checkpoints (``--checkpoint-every``): a checkpoint of
-#: every 25-episode chunk took about a third of the study's wall time on the 2-core machine
-#: (``benchmarks/README.md``); a killed run loses at most this much training.
-CHECKPOINT_EVERY_S = 30.0
 
 
 def default_split(models, n_seeds: int) -> dict[str, int]:

@@ -412,6 +412,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="arg-max actions at inference (default: sample from the policy)")
     p.add_argument("--seed", type=_cli.arg(validate.parse_int, "--seed", lo=0, hi=SEED_MAX), default=0,
                    help=f"root seed of the inference keys (0 to {SEED_MAX})")
+    _cli.add_checkpoint_flag(p)
     p.add_argument("--out", type=Path, default=Path("runs/transfer_matrix"),
                    help="output root (default runs/transfer_matrix)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -559,7 +560,8 @@ def main(argv=None) -> int:
             args.recipe, f_train, args.seeds, root / "train", episodes=args.episodes,
             train_shots=args.train_shots, episode_seconds=args.episode_seconds,
             train_backend=args.train_backend, ansatz=args.ansatz, progress=progress,
-            log=(lambda m: print(m, flush=True)) if progress else None, workers=args.jobs)
+            log=(lambda m: print(m, flush=True)) if progress else None, workers=args.jobs,
+            checkpoint_every_s=args.checkpoint_every)
     except (ValueError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -305,7 +305,8 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
                   root, *, episodes: int | None = None, train_shots: int | None = None,
                   episode_seconds: float = 10.0, train_backend: str = "shots",
                   ansatz: str = "paper", progress: bool = True, log: Callable[[str], None] | None = None,
-                  workers: int | None = None) -> tuple[AgentBatch, dict, dict]:
+                  workers: int | None = None,
+                  checkpoint_every_s: float = 0.0) -> tuple[AgentBatch, dict, dict]:
     """Train (or, with checkpoints present, load) one ensemble per training frequency.
 
     Each ``f_train`` has its own trainer run directory ``root/f<label>Hz`` (the trainer's
@@ -328,6 +329,8 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
         progress: the trainer's progress bar while training.
         log: called with a one-line note before each ensemble that trains (e.g. ``print``).
         workers: concurrent ensembles (default :func:`qjax.parallel.default_workers`).
+        checkpoint_every_s: seconds between chunk checkpoints
+            (:func:`qjax.agents.train`'s; 0: every chunk).
     """
     from qjax.agents import load_agent, validate_seeds
     from qjax.parallel import train_concurrently
@@ -347,7 +350,8 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
     jobs = [{"config": cfgs[f], "seeds": seeds, "out_dir": _run_dir(root, f),
              "resume": (_run_dir(root, f) / "run.json").exists(),
              "progress": progress and not complete[f],
-             "desc": f"f_train {frequency_label(f)} Hz"} for f in order]
+             "desc": f"f_train {frequency_label(f)} Hz",
+             "checkpoint_every_s": checkpoint_every_s} for f in order]
     results = dict(zip(order, train_concurrently(jobs, workers=workers)))
     params, freqs, seed_col, solved_col = [], [], [], []
     summary, all_returns, actor = {}, {}, None
