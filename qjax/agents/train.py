@@ -31,8 +31,10 @@ not recorded).
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
 import functools
+import gc
 import math
 import os
 import sys
@@ -84,8 +86,10 @@ __all__ = [
     "init_batch",
     "make_agent_fns",
     "make_train",
+    "memory_maps",
     "packed_block_grads",
     "packs_update",
+    "release_programs",
     "rollout_group",
     "rollout_shares",
     "seed_key",
@@ -801,7 +805,20 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
     ``entropy_coef``): a hyperparameter grid times seeds trains as one batch. Seeds may
     repeat across configs here. Gradient clipping and the entropy bonus are compiled in
     when any config uses them (the others then get ``inf`` / 0, no effect).
+
+    A run that starts while no other runs and the process holds over half its memory maps
+    first drops the compiled programs (:func:`release_programs`).
     """
+    with _running():
+        return _train_batch(configs, seeds, out_dir=out_dir, resume=resume,
+                            progress=progress, chunk_episodes=chunk_episodes,
+                            sharding=sharding, compact=compact, desc=desc, stop=stop,
+                            rollout_threads=rollout_threads,
+                            checkpoint_every_s=checkpoint_every_s)
+
+
+def _train_batch(configs, seeds, *, out_dir, resume, progress, chunk_episodes, sharding,
+                 compact, desc, stop, rollout_threads, checkpoint_every_s) -> EnsembleResult:
     configs = list(configs)
     seeds = _check_batch(configs, seeds, chunk_episodes)
     checkpoint_every_s = validate.number(checkpoint_every_s, "checkpoint_every_s", lo=0.0)
@@ -897,6 +914,74 @@ def _next_size(trainer: Trainer, size: int, floor, threads: int) -> int | None:
 def _compile_pool():
     return concurrent.futures.ThreadPoolExecutor(max_workers=1,
                                                  thread_name_prefix="qjax-compile")
+
+
+#: Share of the process's memory-map limit past which a training run that starts alone
+#: first drops the compiled programs (:func:`release_programs`).
+RELEASE_MAPS_FRACTION = 0.5
+
+_RUNS = {"active": 0}
+_RUNS_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _running():
+    """One training run: on entry with no other run active, :func:`release_programs` when
+    the process holds more than :data:`RELEASE_MAPS_FRACTION` of its memory maps (a run on
+    another thread keeps its own programs alive while it trains, so none is dropped under
+    it)."""
+    with _RUNS_LOCK:
+        if _RUNS["active"] == 0:
+            release_programs(if_over=RELEASE_MAPS_FRACTION)
+        _RUNS["active"] += 1
+    try:
+        yield
+    finally:
+        with _RUNS_LOCK:
+            _RUNS["active"] -= 1
+
+
+def memory_maps() -> tuple[int, int] | None:
+    """``(maps, limit)``: the memory maps this process holds (``/proc/self/maps``) and the
+    kernel's per-process limit (``vm.max_map_count``), or None where ``/proc`` does not say
+    (not Linux)."""
+    try:
+        with open("/proc/sys/vm/max_map_count") as f:
+            limit = int(f.read())
+        with open("/proc/self/maps", "rb") as f:
+            maps = sum(1 for _ in f)
+    except (OSError, ValueError):
+        return None
+    return maps, limit
+
+
+def release_programs(*, if_over: float | None = None) -> bool:
+    """Drop the compiled programs this process holds: the trainer's (one per configuration,
+    chunk length and batch size) and JAX's caches (``jax.clear_caches``).
+
+    XLA's CPU backend loads every kernel of a compiled program as its own object, about
+    three memory maps each: a trainer's programs for one tiny run hold 1000-3500 maps
+    (``hybrid_exact``, ``hybrid_ps``, classical), and Linux refuses a process more than
+    ``vm.max_map_count`` maps (65530 by default), after which XLA crashes in its next
+    compile. A process that trains many configurations (a sweep, a notebook, a test run)
+    drops them now and then; a program needed again is traced again and read back from the
+    persistent compilation cache (:func:`enable_compilation_cache`) or compiled. Results do
+    not change.
+
+    Args:
+        if_over: drop only when the process holds more than this share of its limit
+            (:func:`memory_maps`; never where it is unknown); None: always.
+    Returns:
+        Whether the programs were dropped.
+    """
+    if if_over is not None:
+        usage = memory_maps()
+        if usage is None or usage[0] <= if_over * usage[1]:
+            return False
+    _trainer.cache_clear()
+    jax.clear_caches()
+    gc.collect()
+    return True
 
 
 def default_cache_dir() -> str:

@@ -16,7 +16,14 @@ def stored(fn, again):
     stored. ``again``: a traced bool read from the data, so that XLA cannot count the trips
     and drop the loop; it should be false in practice (a second iteration computes the same
     values again).
+
+    Outside a trace (an eager call: ``again`` is a concrete value) it returns ``fn()``: a
+    loop bound eagerly is a program of its own per call (its body is a new closure each
+    time), compiled and kept by JAX's caches, so a loop of eager calls would compile without
+    end and run the process out of memory maps.
     """
+    if not isinstance(again, jax.core.Tracer):
+        return fn()
     init = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(fn))
     trips = 1 + jnp.asarray(again).astype(jnp.int32)
     return lax.while_loop(lambda c: c[0] < trips, lambda c: (c[0] + 1, fn()),

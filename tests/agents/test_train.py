@@ -747,3 +747,48 @@ def test_an_agents_training_does_not_depend_on_its_batch(model):
     assert _trees_equal((alone.actor_params, alone.critic_params),
                         jax.tree.map(lambda x: np.asarray(x)[:1],
                                      (pair.actor_params, pair.critic_params)))
+
+
+def test_released_programs_free_their_memory_maps_and_train_the_same():
+    """:func:`release_programs` drops the trainer's and JAX's compiled programs: the memory
+    maps XLA's CPU code holds for them come back (``/proc/self/maps``), and training again
+    gives the same result bit for bit."""
+    from qjax.agents.train import _trainer, memory_maps, release_programs
+
+    if memory_maps() is None:
+        pytest.skip("no /proc memory-map counts on this system")
+    with open("/proc/sys/vm/max_map_count") as f:
+        assert memory_maps()[1] == int(f.read())
+    again = train(TINY, SEEDS, progress=False, chunk_episodes=4)
+    held = memory_maps()[0]
+    assert _trainer.cache_info().currsize > 0
+    assert release_programs(if_over=1.0) is False  # (under its limit: nothing dropped)
+    assert _trainer.cache_info().currsize > 0
+    assert release_programs() is True
+    assert _trainer.cache_info().currsize == 0
+    # a tiny run's programs hold at least a few hundred maps (three per kernel)
+    assert memory_maps()[0] < held - 300, (held, memory_maps())
+    after = train(TINY, SEEDS, progress=False, chunk_episodes=4)
+    np.testing.assert_array_equal(after.returns, again.returns)
+    assert _trees_equal((after.actor_params, after.critic_params),
+                        (again.actor_params, again.critic_params))
+
+
+def test_a_run_starting_alone_over_the_map_share_drops_the_programs(monkeypatch):
+    """A training run that starts with no other active and the process over
+    RELEASE_MAPS_FRACTION of its maps drops the programs first; under it, it keeps them."""
+    import importlib
+
+    train_mod = importlib.import_module("qjax.agents.train")
+    if train_mod.memory_maps() is None:
+        pytest.skip("no /proc memory-map counts on this system")
+    cfg = TINY.replace(episodes=1)
+    train(cfg, [0], progress=False)
+    other = train_mod.make_train(cfg.replace(model="hybrid_ps"))
+    assert other is train_mod.make_train(cfg.replace(model="hybrid_ps"))  # (cached)
+    monkeypatch.setattr(train_mod, "RELEASE_MAPS_FRACTION", 1.0)
+    train(cfg, [0], progress=False)
+    assert other is train_mod.make_train(cfg.replace(model="hybrid_ps"))
+    monkeypatch.setattr(train_mod, "RELEASE_MAPS_FRACTION", 0.0)
+    train(cfg, [0], progress=False)
+    assert other is not train_mod.make_train(cfg.replace(model="hybrid_ps"))

@@ -225,3 +225,41 @@ def test_export_round_trip():
     want = Statevector.from_instruction(_bind(qc, x, w, xv, wv)).probabilities()
     np.testing.assert_allclose(Statevector.from_instruction(out).probabilities(), want,
                                atol=1e-9)
+
+
+# ------------------------------------------------------------------------- eager calls
+def test_eager_calls_on_new_inputs_compile_nothing_new():
+    """A 3-qubit circuit (its sines stored, :func:`qjax.quantum._stored.stored`) and its
+    shot sampler called eagerly on new inputs: after the first call of each, no program is
+    compiled (a loop bound eagerly would be a new program per call, kept by JAX's caches,
+    until the process runs out of memory maps)."""
+    import logging
+
+    from qjax.models.ansatz import make_ansatz
+
+    circuit = make_ansatz("skolik").circuit
+    rng = np.random.default_rng(0)
+
+    def calls():
+        x = rng.normal(size=(circuit.n_inputs,)).astype(np.float32)
+        w = rng.normal(size=(circuit.n_weights,)).astype(np.float32)
+        z = circuit.expval(x, w)
+        s = circuit.shot_expval(jax.random.key(int(rng.integers(1 << 30))), x, w, 64)
+        assert np.all(np.abs(np.asarray(z)) <= 1.0) and np.all(np.abs(np.asarray(s)) <= 1.0)
+
+    messages = []
+
+    class Record(logging.Handler):
+        def emit(self, record):
+            messages.append(record.getMessage())
+
+    calls()
+    handler = Record(level=logging.WARNING)
+    logging.getLogger("jax").addHandler(handler)
+    try:
+        with jax.log_compiles():
+            for _ in range(3):
+                calls()
+    finally:
+        logging.getLogger("jax").removeHandler(handler)
+    assert not [m for m in messages if m.startswith("Compiling")], messages
