@@ -119,30 +119,6 @@ def test_a_checkpoint_interval_writes_the_last_chunk_and_resumes_to_the_same_res
     assert_same_result(again, alone[1])
 
 
-def test_a_run_ending_on_an_error_checkpoints_its_newest_chunk_and_resumes(
-        tmp_path, monkeypatch, alone):
-    import importlib
-
-    train_mod = importlib.import_module("qjax.agents.train")  # (the module, not train)
-    real = train_mod._Progress.update
-
-    def fail_at_12(self, done, m, n_solved):
-        real(self, done, m, n_solved)
-        if done == 12:
-            raise OSError("host lost (injected)")
-
-    monkeypatch.setattr(train_mod._Progress, "update", fail_at_12)
-    with pytest.raises(OSError, match="injected"):
-        train(EXACT, SEEDS, out_dir=tmp_path / "r", progress=False, chunk_episodes=4,
-              checkpoint_every_s=3600.0)
-    monkeypatch.undo()
-    # the chunks before were skipped by the interval; the newest one is on disk
-    assert _chunk_steps(tmp_path / "r") == [12]
-    resumed = train(EXACT, SEEDS, out_dir=tmp_path / "r", progress=False, chunk_episodes=4,
-                    resume=True)
-    assert_same_result(resumed, alone[1])
-
-
 def test_a_stopped_run_checkpoints_its_chunk_despite_the_interval(tmp_path):
     import threading
 

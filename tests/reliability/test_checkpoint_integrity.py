@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from reliability.conftest import (
     CFG,
+    CHUNK,
     FAULTS,
     SEEDS,
     assert_same_result,
@@ -21,7 +22,7 @@ from reliability.conftest import (
     truncate,
 )
 
-from qjax.agents import CheckpointError, init_batch, load_agent
+from qjax.agents import CheckpointError, init_batch, load_agent, train
 from qjax.agents import checkpoint as ckpt
 
 
@@ -175,3 +176,32 @@ def test_a_chunk_that_does_not_fit_the_run_is_refused(run_copy):
     assert int(np.max(np.asarray(state.episode))) == 8
     with pytest.raises(CheckpointError, match="wrong shape"):
         ckpt.restore_chunk(run_copy, template)
+
+
+@pytest.mark.parametrize("fault", [OSError("host lost (injected)"), KeyboardInterrupt()],
+                         ids=["error", "ctrl-c"])
+def test_an_error_between_interval_checkpoints_saves_the_newest_chunk(reference, tmp_path,
+                                                                     monkeypatch, fault):
+    """With chunk checkpoints an hour apart (``checkpoint_every_s``), a run that an error
+    or Ctrl-C ends after the chunk at episode 4 has only that chunk on disk (the one
+    before was skipped by the interval), and ``resume`` gives the uninterrupted run's
+    results bit for bit."""
+    import importlib
+
+    train_mod = importlib.import_module("qjax.agents.train")  # (the module, not train)
+    real = train_mod._Progress.update
+
+    def fail_at_4(self, done, m, n_solved):
+        real(self, done, m, n_solved)
+        if done == 4:
+            raise fault
+
+    out = tmp_path / "run"
+    monkeypatch.setattr(train_mod._Progress, "update", fail_at_4)
+    with pytest.raises(type(fault)):
+        train(CFG, SEEDS, out_dir=out, progress=False, chunk_episodes=CHUNK, compact=False,
+              checkpoint_every_s=3600.0)
+    monkeypatch.undo()
+    assert _steps(out) == [4]
+    assert ckpt.run_status(out).episodes_done == 4
+    assert_same_result(train_tiny(out, resume=True), reference[0])
