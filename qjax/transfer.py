@@ -346,12 +346,14 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
                 f"({cfgs[f].episodes} episodes, recipe {recipe!r}, {train_backend} backend) "
                 f"-> {_run_dir(root, f)}")
     order = sorted(train_frequencies_hz, key=lambda f: -f)
+    # one compiled program for every f_train: episodes in buffers of the longest one's
+    horizon = max(c.max_steps for c in cfgs.values())
     # resume only an existing run: the trainer writes run.json only for a fresh start
     jobs = [{"config": cfgs[f], "seeds": seeds, "out_dir": _run_dir(root, f),
              "resume": (_run_dir(root, f) / "run.json").exists(),
              "progress": progress and not complete[f],
              "desc": f"f_train {frequency_label(f)} Hz",
-             "checkpoint_every_s": checkpoint_every_s} for f in order]
+             "checkpoint_every_s": checkpoint_every_s, "horizon": horizon} for f in order]
     results = dict(zip(order, train_concurrently(jobs, workers=workers)))
     params, freqs, seed_col, solved_col = [], [], [], []
     summary, all_returns, actor = {}, {}, None

@@ -18,7 +18,8 @@ Time runs in blocks of ``block`` steps (:class:`~qjax.agents.state.BlockLayout`)
 ``fold_in(act, b)``) and, with finite shots, the PQC sampler's uniforms and per-step keys
 (from ``fold_in(actor_pqc, b)``) in one call at the block's start. The update's circuits
 use ``fold_in(critic_pqc, b)`` and ``fold_in(actor_shift, b)`` for block ``b``, and the
-bootstrap value ``V(s_T)`` uses ``fold_in(critic_pqc, n_blocks)``.
+bootstrap value ``V(s_T)`` uses ``fold_in(critic_pqc, n_blocks)`` (``n_blocks``: the blocks of
+a full episode).
 """
 
 from __future__ import annotations
@@ -33,13 +34,13 @@ from jax import lax
 from qjax.agents.config import TrainConfig
 from qjax.agents.losses import discounted_returns, normalize_over_valid, policy_entropy
 from qjax.agents.state import BlockLayout, TrainState
-from qjax.env import CartPoleState, reset, step
+from qjax.env import CartPoleParams, CartPoleState, reset, step
 from qjax.models import pqc_output_shape
 from qjax.parallel import pad_batch, trim
 from qjax.quantum.sampling import binomial_uniforms
 
 __all__ = ["ActorInputs", "CollectStages", "Collected", "CriticInputs", "EpisodeKeys",
-           "Rollout", "Transition", "any_agent", "episode_keys", "in_groups",
+           "Rollout", "Transition", "any_agent", "episode_env", "episode_keys", "in_groups",
            "keeps_pqc_estimates", "make_collect", "make_collect_stages", "make_rollout"]
 
 
@@ -171,16 +172,18 @@ def _block_noise_fn(block: int, keep_pqc: bool):
     return block_noise
 
 
-def make_rollout(config: TrainConfig, actor):
+def make_rollout(config: TrainConfig, actor, env_params: CartPoleParams | None = None):
     """The COLLECT stage: ``rollout(actor_params, keys, axis_name) -> Rollout``.
 
     Resets the environment and acts with ``a_t = argmax(g_t + logits_t)`` (Gumbel noise
-    ``g_t``: a sample of ``softmax(logits_t)``) until termination or ``max_steps``. Unbatched;
+    ``g_t``: a sample of ``softmax(logits_t)``) until termination or truncation. Unbatched;
     under ``vmap`` with ``axis_name`` the loop runs until every agent of the batch is done
     (after its end an agent's carry holds ``s_T`` and its steps are invalid). With
     ``finished`` the agent plays no step (its episode is empty, ``s_T`` the reset state).
+    ``env_params`` (default ``config.env_params``) may carry a traced ``tau`` and
+    ``step_limit`` (:func:`episode_env`); its ``max_steps`` must be ``config.max_steps``.
     """
-    env_params = config.env_params
+    env_params = config.env_params if env_params is None else env_params
     max_steps = env_params.max_steps
     block, _, t_pad = BlockLayout.of(config)
     keep_pqc = keeps_pqc_estimates(actor)
@@ -317,14 +320,25 @@ class CollectStages(NamedTuple):
     finish: Any
 
 
-def make_collect_stages(config: TrainConfig, actor, critic) -> CollectStages:
+def episode_env(config: TrainConfig, tau, step_limit) -> CartPoleParams:
+    """``config``'s environment running episodes of ``step_limit`` steps of ``tau`` s
+    (either may be traced): another frequency's episodes in ``config``'s program."""
+    return config.env_params.replace(tau=tau, step_limit=step_limit)
+
+
+def make_collect_stages(config: TrainConfig, actor, critic,
+                        env_params: CartPoleParams | None = None) -> CollectStages:
     """The rollout stage's two halves (:class:`CollectStages`): ``finish(state,
     rollout(state, axis_name), t_end)`` is :func:`make_collect`'s ``collect``. Split, the
     loop can run on groups of agents (each group's loop ends at its own longest episode,
-    its padded steps past that hold zeros) while ``finish`` sees the whole batch."""
+    its padded steps past that hold zeros) while ``finish`` sees the whole batch.
+    ``env_params``: as for :func:`make_rollout`."""
+    env_params = config.env_params if env_params is None else env_params
     block, n_blocks, _ = BlockLayout.of(config)
-    max_return = config.env_params.max_return
-    run = make_rollout(config, actor)
+    max_return = env_params.max_return
+    # the bootstrap key's block index: the blocks of a full episode
+    end_block = -(-env_params.episode_steps // block)
+    run = make_rollout(config, actor, env_params)
 
     def blocked(x):
         return x.reshape((n_blocks, block) + x.shape[1:])
@@ -350,7 +364,7 @@ def make_collect_stages(config: TrainConfig, actor, critic) -> CollectStages:
 
         # RETURNS: R_T = V(s_T), then backwards (they need no other critic value)
         v_final = in_groups(critic.apply)(state.critic_params, ro.final_obs,
-                                          jax.random.fold_in(keys.critic_pqc, n_blocks))
+                                          jax.random.fold_in(keys.critic_pqc, end_block))
         returns = discounted_returns(traj.reward, traj.terminated, traj.valid, v_final,
                                      hp.gamma, length=t_end)
         returns = jnp.where(hp.normalize_returns > 0.5,

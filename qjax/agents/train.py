@@ -51,7 +51,7 @@ import optax
 from jax import lax
 
 from qjax import validate
-from qjax.agents.acting import CollectStages, Transition, make_collect_stages
+from qjax.agents.acting import CollectStages, Transition, episode_env, make_collect_stages
 from qjax.agents.config import TrainConfig
 from qjax.agents.state import (
     BlockLayout,
@@ -82,6 +82,7 @@ __all__ = [
     "default_cache_dir",
     "enable_compilation_cache",
     "grouped_rollout",
+    "horizon_config",
     "hparams_of",
     "init_batch",
     "make_agent_fns",
@@ -145,14 +146,17 @@ class AgentFns(NamedTuple):
     stages: CollectStages
 
 
-def agent_fns(config: TrainConfig, options: UpdateOptions | None = None) -> AgentFns:
+def agent_fns(config: TrainConfig, options: UpdateOptions | None = None,
+              env_params=None) -> AgentFns:
     """The per-agent stages of ``config`` wired into episodes. Only the static fields of
     ``config`` are used (model, frequency, episode length, shots, noise, Adam betas, solve
     window, block length); hyperparameters come from each state's ``hparams``; ``options``
-    (default: those ``config`` needs) says which optional update terms are compiled in."""
+    (default: those ``config`` needs) says which optional update terms are compiled in;
+    ``env_params`` (default ``config.env_params``) may run another frequency's episodes
+    (:func:`~qjax.agents.acting.episode_env`)."""
     actor, critic = config.make_models()
     adam = optax.scale_by_adam(b1=config.adam_b1, b2=config.adam_b2)
-    stages = make_collect_stages(config, actor, critic)
+    stages = make_collect_stages(config, actor, critic, env_params)
 
     def collect(state: TrainState, axis_name=None):
         ro = stages.rollout(state, axis_name)  # (t_end unbatched under vmap: the batch's)
@@ -294,56 +298,120 @@ class Trainer(NamedTuple):
     shares: Callable
 
 
-def make_train(config: TrainConfig, options: UpdateOptions | None = None) -> Trainer:
+def make_train(config: TrainConfig, options: UpdateOptions | None = None, *,
+               horizon: int | None = None) -> Trainer:
     """The jitted batched training core of ``config``'s static part (cached: configs that
     differ only in array-leaf hyperparameters share it). ``Trainer.chunk(n)`` is a pure
     function ``states -> (states, metrics)`` of ``n`` episodes, a ``lax.scan`` of episodes
-    under ``vmap`` over agents."""
+    under ``vmap`` over agents. ``horizon``: as for :func:`train`."""
     static, needed = static_config([config])
-    return _trainer(static, needed if options is None else options)
+    return _trainer(static, needed if options is None else options, horizon)
+
+
+def horizon_config(config: TrainConfig, horizon: int) -> TrainConfig:
+    """The static config whose program runs ``config``'s episodes in buffers of ``horizon``
+    steps (its ``max_steps``), the same for every frequency and episode length; ``tau`` and
+    the step limit then come in as arguments. Refused where the update's blocks would
+    differ (an episode shorter than ``block_steps``) or ``horizon`` is too short."""
+    horizon = validate.positive_int(horizon, "horizon", hi=validate.INT32_MAX)
+    if horizon < config.max_steps:
+        raise ValueError(f"horizon {horizon} is shorter than the episode "
+                         f"({config.max_steps} steps)")
+    if config.max_steps < config.block_steps and horizon != config.max_steps:
+        raise ValueError(f"a horizon needs episodes of at least block_steps = "
+                         f"{config.block_steps} steps (this one: {config.max_steps})")
+    return config.replace(frequency_hz=float(horizon), episode_seconds=1.0)
+
+
+def _merges_step(env) -> bool:
+    """Whether ``env``'s step ``tau`` equals ``masspole * length`` in float32 (20 Hz for
+    CartPole-v1): then XLA merges the compiled-in ``tau * thetaacc`` with the dynamics'
+    ``polemass_length * thetaacc`` (one multiply, then not fused into the additions), so
+    its program rounds differently from one taking ``tau`` as an argument."""
+    return bool(np.float32(env.tau) == np.float32(env.polemass_length))
 
 
 @functools.lru_cache(maxsize=32)
-def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
-    fns = agent_fns(static, options)
+def _trainer(static: TrainConfig, options: UpdateOptions,
+             horizon: int | None = None) -> Trainer:
+    if horizon is None or _merges_step(static.env_params):
+        return _bind(_core(static, options, False), ())
+    env = static.env_params
+    episode = (np.float32(env.tau), np.int32(env.max_steps))
+    return _bind(_core(horizon_config(static, horizon), options, True), (episode,))
+
+
+def _bind(core: Trainer, episode: tuple) -> Trainer:
+    """``core``'s functions with the episode's ``(tau, step_limit)`` (``episode``, empty for
+    a core of one frequency) as their last argument."""
+    if not episode:
+        return core
+
+    def bind(f):
+        return lambda *a: f(*a, *episode)
+
+    return core._replace(
+        collect=bind(core.collect), episode=bind(core.episode),
+        chunk=lambda n: bind(core.chunk(n)),
+        threaded_chunk=lambda n, threads: bind(core.threaded_chunk(n, threads)),
+        compiled_chunk=lambda n, states: bind(core.compiled_chunk(n, states, *episode)))
+
+
+@functools.lru_cache(maxsize=32)
+def _core(static: TrainConfig, options: UpdateOptions, shared: bool) -> Trainer:
+    """The trainer of ``static``; with ``shared``, every function but ``init`` takes the
+    episode's ``(tau, step_limit)`` as a last, traced argument (one program for every
+    frequency run in ``static``'s buffers)."""
+    fns0 = agent_fns(static, options)
     packed = packs_update(static)
     vmapped = functools.partial(jax.vmap, axis_name=_AXIS)
-    episode = fns.packed_episode_step if packed else fns.grouped_episode_step
+
+    def fns(*episode):  # (inside a trace: the episode's values may be traced)
+        if not episode:
+            return fns0
+        (tau, step_limit), = episode
+        return agent_fns(static, options, episode_env(static, tau, step_limit))
+
+    def episode_fn(*episode):
+        f = fns(*episode)
+        return f.packed_episode_step if packed else f.grouped_episode_step
 
     @functools.lru_cache(maxsize=8)
     def chunk(n_episodes: int):
-        def run(states):
-            states, metrics = lax.scan(lambda s, _: episode(s), states, None,
+        def run(states, *episode):
+            step = episode_fn(*episode)
+            states, metrics = lax.scan(lambda s, _: step(s), states, None,
                                        length=n_episodes)
             # scan outputs are (episodes, agents, ...) -> (agents, episodes, ...)
             return states, jax.tree.map(lambda m: jnp.swapaxes(m, 0, 1), metrics)
 
         return jax.jit(run)
 
-    def collect(states):
+    def collect(states, *episode):
+        f = fns(*episode)
         if packed:
-            return vmapped(functools.partial(fns.collect, axis_name=_AXIS))(states)
-        ro = grouped_rollout(fns.stages.rollout, states)
-        return jax.vmap(fns.stages.finish, in_axes=(0, 0, None))(states, ro,
-                                                                 jnp.max(ro.t_end))
+            return vmapped(functools.partial(f.collect, axis_name=_AXIS))(states)
+        ro = grouped_rollout(f.stages.rollout, states)
+        return jax.vmap(f.stages.finish, in_axes=(0, 0, None))(states, ro,
+                                                                jnp.max(ro.t_end))
 
     @functools.partial(jax.jit, static_argnums=1)
     def split(states, bounds: tuple[tuple[int, int], ...]):
         return tuple(jax.tree.map(lambda x, a=a, b=b: x[a:b], states) for a, b in bounds)
 
     @functools.partial(jax.jit, static_argnums=1)
-    def rollout_share(share, group: int):  # (one program for shares of one size)
-        return grouped_rollout(fns.stages.rollout, share, group)
+    def rollout_share(share, group: int, *episode):  # (one program per share size)
+        return grouped_rollout(fns(*episode).stages.rollout, share, group)
 
     @jax.jit
-    def finish_update(states, shares):
-        return fns.finish_update(states, _joined(shares))
+    def finish_update(states, shares, *episode):
+        return fns(*episode).finish_update(states, _joined(shares))
 
     joined = jax.jit(_joined)
     programs: dict[tuple[int, int], Any] = {}  # (episodes, batch size) -> Future
     programs_lock = threading.Lock()
 
-    def compiled_chunk(n_episodes: int, states):
+    def compiled_chunk(n_episodes: int, states, *episode):
         key = (n_episodes, jax.tree.leaves(states)[0].shape[0])
         with programs_lock:
             program = programs.get(key)
@@ -352,7 +420,7 @@ def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
                 program = programs[key] = concurrent.futures.Future()
         if owner:
             try:
-                program.set_result(chunk(n_episodes).lower(states).compile())
+                program.set_result(chunk(n_episodes).lower(states, *episode).compile())
             except BaseException as e:  # (the next caller compiles again)
                 with programs_lock:
                     del programs[key]
@@ -360,40 +428,50 @@ def _trainer(static: TrainConfig, options: UpdateOptions) -> Trainer:
                 raise
         return program.result()
 
-    def run_compiled(n_episodes: int, states):
-        return compiled_chunk(n_episodes, states)(states)
-
     def shares(n: int, threads: int) -> list[tuple[int, int]]:
         if threads <= 1:
             return [(0, n)]
         return packed_shares(n, threads) if packed else rollout_shares(n, threads)
 
     def threaded_chunk(n_episodes: int, threads: int):
-        one = functools.partial(run_compiled, n_episodes)
+        def one(states, *episode):
+            return compiled_chunk(n_episodes, states, *episode)(states, *episode)
+
         if threads <= 1:
             return one
         if packed:
-            return functools.partial(_packed_shares, one, threads, split, joined)
+            return lambda states, *episode: _packed_shares(
+                functools.partial(_last, one, episode), threads, split, joined, states)
 
-        def run(states):
+        def run(states, *episode):
             n = jax.tree.leaves(states)[0].shape[0]
             g, bounds = rollout_group(n), tuple(rollout_shares(n, threads))
             if len(bounds) == 1:
-                return one(states)
+                return one(states, *episode)
             pool, metrics = _rollout_pool(), []
             for _ in range(n_episodes):
                 shares = list(pool.map(
-                    lambda p: jax.block_until_ready(rollout_share(p, g)), split(states, bounds)))
-                states, m = finish_update(states, shares)
+                    lambda p: jax.block_until_ready(rollout_share(p, g, *episode)),
+                    split(states, bounds)))
+                states, m = finish_update(states, shares, *episode)
                 metrics.append(m)
             return states, jax.tree.map(lambda *x: jnp.stack(x, axis=1), *metrics)
 
         return run
 
-    return Trainer(init=jax.jit(jax.vmap(fns.init_state)), collect=jax.jit(collect),
-                   episode=jax.jit(episode), chunk=chunk, layout=BlockLayout.of(static),
-                   packed=packed, threaded_chunk=threaded_chunk,
-                   compiled_chunk=compiled_chunk, shares=shares)
+    def episode_step(states, *episode):
+        return episode_fn(*episode)(states)
+
+    return Trainer(init=jax.jit(jax.vmap(fns0.init_state)), collect=jax.jit(collect),
+                   episode=jax.jit(episode_step), chunk=chunk,
+                   layout=BlockLayout.of(static), packed=packed,
+                   threaded_chunk=threaded_chunk, compiled_chunk=compiled_chunk,
+                   shares=shares)
+
+
+def _last(f, extra: tuple, *args):
+    """``f(*args, *extra)``."""
+    return f(*args, *extra)
 
 
 def rollout_shares(n: int, threads: int) -> list[tuple[int, int]]:
@@ -444,9 +522,11 @@ def _rollout_pool():
                                                  thread_name_prefix="qjax-rollout")
 
 
-def init_batch(configs: Sequence[TrainConfig], seeds: Sequence[int]) -> TrainState:
-    """The batched initial :class:`TrainState` of agents ``(configs[i], seeds[i])``."""
-    trainer = _trainer(*static_config(configs))
+def init_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *,
+               horizon: int | None = None) -> TrainState:
+    """The batched initial :class:`TrainState` of agents ``(configs[i], seeds[i])``
+    (``horizon``: as for :func:`train`; the state does not depend on it)."""
+    trainer = _trainer(*static_config(configs), horizon)
     keys = jnp.stack([seed_key(s) for s in seeds])
     hps = jax.tree.map(lambda *x: jnp.stack(x), *[hparams_of(c) for c in configs])
     return trainer.init(keys, hps)
@@ -537,7 +617,8 @@ class EnsembleResult:
 def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bool = False,
           progress: bool = True, chunk_episodes: int = 50, sharding=None,
           compact: bool | int = True, desc: str | None = None, stop=None,
-          rollout_threads: int = 1, checkpoint_every_s: float = 0.0) -> EnsembleResult:
+          rollout_threads: int = 1, checkpoint_every_s: float = 0.0,
+          horizon: int | None = None) -> EnsembleResult:
     """Train one agent per seed, all seeds in one vmapped, jitted batch.
 
     Args:
@@ -583,6 +664,16 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             threads than this, compaction's next batch size compiles ahead on a background
             thread (:func:`_next_size`). ``experiments.ensemble`` uses it for its hybrid
             models. Unused with ``sharding``.
+        horizon: run the episodes in a program compiled for episodes of ``horizon`` steps
+            (at least the config's ``max_steps``), whose step ``1/f`` and step limit
+            ``round(T f)`` are arguments: runs of configs that differ only in
+            ``frequency_hz`` or ``episode_seconds`` (e.g. a training frequency each) share
+            its compiled programs when they pass the same ``horizon``. None (default):
+            the config's own program, its frequency compiled in. The results do not
+            depend on it (the padded steps hold zeros; the same episodes, returns and
+            parameters bit for bit): a config whose ``1/f`` equals ``masspole *
+            length`` (20 Hz for CartPole-v1) keeps its own program, as XLA rounds its
+            compiled-in step differently (:func:`_merges_step`).
     Returns:
         :class:`EnsembleResult`.
     """
@@ -591,7 +682,7 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
                        progress=progress, chunk_episodes=chunk_episodes, sharding=sharding,
                        compact=compact, desc=desc, stop=stop,
                        rollout_threads=rollout_threads,
-                       checkpoint_every_s=checkpoint_every_s)
+                       checkpoint_every_s=checkpoint_every_s, horizon=horizon)
 
 
 class TrainingStopped(KeyboardInterrupt):
@@ -774,14 +865,14 @@ class _Saver:
                 self._pool = None
 
 
-def _start(configs, seeds, out_dir, resume: bool):
+def _start(configs, seeds, out_dir, resume: bool, horizon):
     """The initial (or restored) batched state, the record and the saved-agents mask."""
     from qjax.agents import checkpoint as ckpt
 
     n = len(seeds)
     if out_dir is not None:
         ckpt.check_run_dir(out_dir, configs, seeds)
-    state = init_batch(configs, seeds)
+    state = init_batch(configs, seeds, horizon=horizon)
     record, saved = _Record(n, configs[0].episodes), np.zeros(n, bool)
     if out_dir is not None:
         restored = ckpt.restore_chunk(out_dir, state) if resume else None
@@ -797,7 +888,8 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
                 resume: bool = False, progress: bool = True, chunk_episodes: int = 50,
                 sharding=None, compact: bool | int = True,
                 desc: str | None = None, stop=None,
-                rollout_threads: int = 1, checkpoint_every_s: float = 0.0) -> EnsembleResult:
+                rollout_threads: int = 1, checkpoint_every_s: float = 0.0,
+                horizon: int | None = None) -> EnsembleResult:
     """Like :func:`train`, but agent ``i`` has its own config ``configs[i]``.
 
     The configs may differ only in the array-leaf hyperparameters (``actor_lr``,
@@ -814,23 +906,26 @@ def train_batch(configs: Sequence[TrainConfig], seeds: Sequence[int], *, out_dir
                             progress=progress, chunk_episodes=chunk_episodes,
                             sharding=sharding, compact=compact, desc=desc, stop=stop,
                             rollout_threads=rollout_threads,
-                            checkpoint_every_s=checkpoint_every_s)
+                            checkpoint_every_s=checkpoint_every_s, horizon=horizon)
 
 
 def _train_batch(configs, seeds, *, out_dir, resume, progress, chunk_episodes, sharding,
-                 compact, desc, stop, rollout_threads, checkpoint_every_s) -> EnsembleResult:
+                 compact, desc, stop, rollout_threads, checkpoint_every_s,
+                 horizon) -> EnsembleResult:
     configs = list(configs)
     seeds = _check_batch(configs, seeds, chunk_episodes)
+    if horizon is not None:
+        horizon_config(configs[0], horizon)  # (refuses a bad horizon before any work)
     checkpoint_every_s = validate.number(checkpoint_every_s, "checkpoint_every_s", lo=0.0)
     enable_compilation_cache()
     n, n_episodes = len(seeds), configs[0].episodes
     t0 = time.perf_counter()
-    state, record, saved = _start(configs, seeds, out_dir, resume)
+    state, record, saved = _start(configs, seeds, out_dir, resume, horizon)
     floor = compaction_floor(configs[0], compact)
     if sharding is not None:
         state = jax.device_put(state, sharding)
         floor = None
-    trainer = _trainer(*static_config(configs))
+    trainer = _trainer(*static_config(configs), horizon)
     threads = 1 if sharding is not None else validate.positive_int(rollout_threads,
                                                                    "rollout_threads")
     done = int(np.max(np.asarray(state.episode)))
@@ -979,6 +1074,7 @@ def release_programs(*, if_over: float | None = None) -> bool:
         if usage is None or usage[0] <= if_over * usage[1]:
             return False
     _trainer.cache_clear()
+    _core.cache_clear()
     jax.clear_caches()
     gc.collect()
     return True

@@ -75,7 +75,7 @@ def _finite_positive(name: str, value: Any) -> float:
 _STATIC_FIELDS = ("frequency_hz", "episode_seconds", "integrator")
 #: Fields that are pytree leaves: ``vmap`` over stacked values of these runs one program.
 _LEAF_FIELDS = ("tau", "gravity", "masscart", "masspole", "length", "force_mag", "x_threshold",
-                "theta_threshold_radians", "reward_band_radians")
+                "theta_threshold_radians", "reward_band_radians", "step_limit")
 
 
 def _check_leaf(name: str, value: Any) -> None:
@@ -119,6 +119,10 @@ class CartPoleParams:
         integrator: ``"euler"`` (Gymnasium's default) or ``"semi-implicit"`` (static).
         tau: integration step per control step (s); ``None`` (default) derives
             ``1 / frequency_hz``. Set it to vary the step at a fixed episode length.
+        step_limit: steps after which an episode is truncated, at most ``max_steps``; a
+            leaf (it may be traced), ``None`` (default) = ``max_steps``. With ``tau``, it
+            runs another frequency's episode (``1/f``, ``round(T f)`` steps) in a program
+            compiled for this one's ``max_steps`` (its buffers' length).
     """
 
     frequency_hz: float = 50.0
@@ -133,6 +137,7 @@ class CartPoleParams:
     reward_band_radians: Any = None
     integrator: str = "euler"
     tau: Any = None
+    step_limit: Any = None
 
     def __post_init__(self):
         for name in ("frequency_hz", "episode_seconds"):
@@ -146,9 +151,15 @@ class CartPoleParams:
             )
         if self.tau is None:
             object.__setattr__(self, "tau", 1.0 / self.frequency_hz)
-        for name in _LEAF_FIELDS:
+        for name in _LEAF_FIELDS[:-1]:
             if not (name == "reward_band_radians" and self.reward_band_radians is None):
                 _check_leaf(name, getattr(self, name))
+        if self.step_limit is not None and not isinstance(self.step_limit, jax.core.Tracer):
+            limit = np.asarray(self.step_limit)
+            if not (np.issubdtype(limit.dtype, np.integer) and np.all(limit >= 1)
+                    and np.all(limit <= self.max_steps)):
+                raise ValueError(f"step_limit must be an integer in [1, max_steps = "
+                                 f"{self.max_steps}], got {self.step_limit!r}")
 
     def replace(self, **updates) -> CartPoleParams:
         """A copy with ``updates``; a new ``frequency_hz`` without a ``tau`` re-derives tau."""
@@ -163,9 +174,17 @@ class CartPoleParams:
         return round(self.episode_seconds * self.frequency_hz)
 
     @property
-    def max_return(self) -> float:
-        """The best achievable return (one reward per step): ``max_steps``."""
-        return float(self.max_steps)
+    def episode_steps(self):
+        """Steps of a full episode: ``step_limit``, else ``max_steps``."""
+        return self.max_steps if self.step_limit is None else self.step_limit
+
+    @property
+    def max_return(self):
+        """The best achievable return (one reward per step): ``episode_steps`` (a float;
+        an array for an array ``step_limit``)."""
+        if self.step_limit is None:
+            return float(self.max_steps)
+        return jnp.asarray(self.step_limit) * 1.0
 
     @property
     def total_mass(self):
@@ -311,7 +330,7 @@ def step(key: jax.Array, state: CartPoleState, action: jax.Array,
     Returns:
         ``(obs, state, reward, terminated, truncated, info)``, the gymnax >= 1.0 shape.
         ``terminated``: the pole fell or the cart left the track (bootstrap with 0).
-        ``truncated``: ``max_steps`` reached without termination (bootstrap with V).
+        ``truncated``: ``episode_steps`` reached without termination (bootstrap with V).
         The state is *not* auto-reset.
     """
     del key
@@ -355,7 +374,7 @@ def step(key: jax.Array, state: CartPoleState, action: jax.Array,
         (x < -p.x_threshold) | (x > p.x_threshold)
         | (theta < -p.theta_threshold_radians) | (theta > p.theta_threshold_radians)
     )
-    truncated = (time >= p.max_steps) & ~terminated
+    truncated = (time >= p.episode_steps) & ~terminated
     if p.reward_band_radians is None:
         reward = jnp.ones((), dtype)
     else:
