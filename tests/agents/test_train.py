@@ -792,3 +792,56 @@ def test_a_run_starting_alone_over_the_map_share_drops_the_programs(monkeypatch)
     monkeypatch.setattr(train_mod, "RELEASE_MAPS_FRACTION", 0.0)
     train(cfg, [0], progress=False)
     assert other is not train_mod.make_train(cfg.replace(model="hybrid_ps"))
+
+
+@pytest.mark.parametrize("model, frequency_hz", [("hybrid_ps", 25.0), ("classical", 100.0 / 3)])
+def test_a_horizon_trains_the_same_bit_for_bit(model, frequency_hz):
+    """A frequency's episodes in a program compiled for episodes of ``horizon`` steps (its
+    step and step limit as arguments, the buffers padded): the same returns, parameters,
+    optimizer states and metrics bit for bit as its own program, with the transfer
+    recipe's standardised returns and truncated (bootstrapped) episodes among them; a
+    frequency whose step equals masspole * length keeps its own program."""
+    from qjax.agents import make_train
+
+    cfg = TrainConfig(model=model, frequency_hz=frequency_hz, episode_seconds=0.6,
+                      episodes=8, shots=256, block_steps=5, normalize_returns=True,
+                      solve_window=3)
+    seeds = [0, 1, 2, 3]
+    own = train(cfg, seeds, progress=False, chunk_episodes=4)
+    padded = train(cfg, seeds, progress=False, chunk_episodes=4, horizon=4 * cfg.max_steps)
+    np.testing.assert_array_equal(own.returns, padded.returns)
+    assert _trees_equal(own.state, padded.state)
+    assert _trees_equal(own.diagnostics, padded.diagnostics)
+    assert np.nanmax(own.returns) == cfg.max_steps  # truncated episodes among them
+    c20 = cfg.replace(frequency_hz=20.0)
+    assert make_train(c20, horizon=100) is make_train(c20)
+    assert make_train(cfg, horizon=100) is not make_train(cfg)
+
+
+def test_a_horizon_shares_one_program_across_frequencies(caplog):
+    """Runs at 25 and 50 Hz with the same horizon compile one chunk program: the second
+    run compiles none (JAX's compile log), where without a horizon it compiles its own."""
+    import logging
+
+    cfg = TrainConfig(model="hybrid_exact", frequency_hz=25.0, episode_seconds=0.6,
+                      episodes=2, block_steps=5)
+
+    def compiles(c, **kw):
+        caplog.clear()
+        with jax.log_compiles(True), caplog.at_level(logging.WARNING):
+            train(c, [0, 1], progress=False, chunk_episodes=2, **kw)
+        return sum("Compiling jit(run)" in r.getMessage() for r in caplog.records)
+
+    assert compiles(cfg, horizon=30) == 1
+    assert compiles(cfg.replace(frequency_hz=50.0), horizon=30) == 0
+    assert compiles(cfg.replace(frequency_hz=50.0)) == 1
+
+
+def test_bad_horizons_refused():
+    cfg = TrainConfig(model="hybrid_exact", frequency_hz=25.0, episode_seconds=0.6,
+                      episodes=2, block_steps=5)
+    for bad, match in ((14, "shorter than the episode"), (0, "horizon"), (2.5, "horizon")):
+        with pytest.raises(ValueError, match=match):
+            train(cfg, [0], progress=False, horizon=bad)
+    with pytest.raises(ValueError, match="block_steps"):
+        train(cfg.replace(block_steps=50), [0], progress=False, horizon=30)

@@ -122,3 +122,52 @@ def test_bad_params_and_stacks_refused():
         qenv.stack_params([qenv.CartPoleParams(), qenv.CartPoleParams(frequency_hz=25.0)])
     with pytest.raises(ValueError, match="at least one"):
         qenv.stack_params([])
+
+
+def _controlled_episode(p, s0, n_steps: int):
+    """``n_steps`` steps of a PD controller from ``s0`` (no reset): observations, reward
+    and truncation per step, and whether the pole fell."""
+    def body(s, _):
+        a = (10 * s.theta + 2 * s.theta_dot + 0.1 * s.x + 0.5 * s.x_dot > 0).astype(jnp.int32)
+        obs, s, rew, term, trunc, _ = qenv.step(None, s, a, p)
+        return s, (obs, rew, term, trunc)
+    return jax.lax.scan(body, s0, None, length=n_steps)[1]
+
+
+def test_step_limit_runs_another_frequencys_episode_in_a_longer_program():
+    """A 100 Hz program (buffers of 1000 steps) given tau = 1/25 s and step_limit = 250 as
+    arguments steps exactly as the 25 Hz program and as Gymnasium's CartPole-v1 at
+    tau = 0.04 s with a 250-step TimeLimit: truncated at step 250, not before or after."""
+    import gymnasium as gym
+
+    p25, p100 = qenv.CartPoleParams(frequency_hz=25.0), qenv.CartPoleParams(frequency_hz=100.0)
+    _, s0 = qenv.reset(jax.random.key(3), p25)
+    one = jax.jit(lambda s: _controlled_episode(p25, s, 300))(s0)
+    shared = jax.jit(lambda s, tau, limit: _controlled_episode(
+        p100.replace(tau=tau, step_limit=limit), s, 300))(s0, np.float32(0.04), np.int32(250))
+    for a, b in zip(one, shared):
+        np.testing.assert_array_equal(a, b)
+    obs, _, term, trunc = one
+    assert not np.asarray(term[:250]).any()  # the controller balances the whole episode
+    assert np.flatnonzero(np.asarray(trunc)).tolist()[:1] == [249]
+    env = gym.make("CartPole-v1", max_episode_steps=250)
+    env.unwrapped.tau = 0.04
+    env.reset(seed=0)
+    for t in range(250):  # each step from our state (float32 rounding, not chaos, compared)
+        o = np.asarray(obs[t - 1] if t else [s0.x, s0.x_dot, s0.theta, s0.theta_dot],
+                       np.float64)
+        env.unwrapped.state = o
+        a = int(10 * o[2] + 2 * o[3] + 0.1 * o[0] + 0.5 * o[1] > 0)
+        g_obs, _, g_term, g_trunc, _ = env.step(a)
+        np.testing.assert_allclose(np.asarray(obs[t]), g_obs, rtol=1e-5, atol=1e-6)
+        assert (g_term, g_trunc) == (False, t == 249)
+    assert p100.replace(tau=0.04, step_limit=250).max_return == 250.0
+    assert p100.replace(step_limit=250).episode_steps == 250 and p100.episode_steps == 1000
+
+
+def test_bad_step_limits_refused():
+    p = qenv.CartPoleParams(frequency_hz=25.0)
+    for bad in (0, 251, 2.5, np.array([10, 300])):
+        with pytest.raises(ValueError, match="step_limit"):
+            p.replace(step_limit=bad)
+    assert len(jax.tree.leaves(p.replace(step_limit=100))) == 9  # a leaf once set
