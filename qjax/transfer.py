@@ -7,13 +7,15 @@ balancing duration of an episode is ``steps survived x tau`` (``tau = 1/f_inf``;
 the 10 s episode). Each cell of the 5 x 5 duration matrix of one shot count pools the
 episodes of all agents trained at that ``f_train``: mean +- std over ``seeds x episodes``.
 
-Batching: the env's ``max_steps`` and ``tau`` are static per frequency, so the host loops
-over ``f_inf`` (one compilation each) and everything else (agents x readout-mitigation
-mode x shot counts x episodes) is one ``jax.jit(jax.vmap(...))`` batch per frequency; each
-episode is a ``lax.while_loop`` that stops when it terminates (under ``vmap``, when the
-batch's last episode ends), so no padding or masks are needed; with ``lanes`` the batch
-runs that many episodes at a time, a finished episode's lane taking the next
-(:func:`make_batch_fn`).
+Batching: the host loops over ``f_inf``, and everything else (agents x
+readout-mitigation mode x shot counts x episodes) is one ``jax.jit(jax.vmap(...))`` batch
+per frequency; each episode is a ``lax.while_loop`` that stops when it terminates (under
+``vmap``, when the batch's last episode ends), so no padding or masks are needed; with
+``lanes`` the batch runs that many episodes at a time, a finished episode's lane taking
+the next (:func:`make_batch_fn`). The frequencies share one compiled program, their step
+``tau``, step limit and key passed in (``horizon``: the longest episode), but for one
+whose step XLA rounds differently as an argument (:func:`qjax.env.steps_alike_traced`,
+20 Hz), which has its own; training does the same (``train(horizon=)``).
 
 Each episode is :func:`qjax.agents.evaluate` (the one inference rollout). Readout
 mitigation is its traced ``mitigate`` argument: the unmitigated and the mitigated policy
@@ -45,7 +47,13 @@ import numpy as np
 
 from qjax import validate
 from qjax.agents.evaluate import episode_advance, episode_start, evaluate
-from qjax.env import PAPER_FREQUENCIES_HZ, CartPoleParams, frequency_label, paper_frequency
+from qjax.env import (
+    PAPER_FREQUENCIES_HZ,
+    CartPoleParams,
+    frequency_label,
+    paper_frequency,
+    steps_alike_traced,
+)
 from qjax.quantum.noise import NoiseProfile
 from qjax.quantum.sampling import MAX_N
 
@@ -433,7 +441,7 @@ def _lane_index(key, f_inf_mhz: int, train_mhz, seeds, modes, shots, episodes: i
 
 def make_batch_fn(actor, env_params: CartPoleParams, noise: NoiseProfile | None, *,
                   episodes: int, greedy: bool = False, lanes: int | None = None,
-                  chunk_steps: int = CHUNK_STEPS):
+                  chunk_steps: int = CHUNK_STEPS, horizon: int | None = None):
     """The batch of one inference frequency: :func:`qjax.agents.evaluate` per episode.
 
     Returns:
@@ -451,50 +459,38 @@ def make_batch_fn(actor, env_params: CartPoleParams, noise: NoiseProfile | None,
     the batch costs about the sum of the episodes' lengths over ``W`` steps plus the
     longest one, for circuits whose per-episode step dominates (a density matrix of
     several qubits). Both give the same steps per episode.
+
+    ``horizon`` (at least ``env_params.max_steps``): the frequency's episodes run in the
+    program of episodes of ``horizon`` steps, its step, step limit and key as arguments,
+    one program for every frequency with the same horizon (and the other arguments); the
+    same steps per episode. A frequency whose step XLA rounds differently when it is an
+    argument (:func:`qjax.env.steps_alike_traced`) keeps its own program.
     """
-    one = functools.partial(evaluate, env_params=env_params, actor=actor, noise=noise,
-                            greedy=greedy)
+    episodes = validate.positive_int(episodes, "episodes", hi=validate.INT32_MAX)
+    chunk_steps = validate.positive_int(chunk_steps, "chunk_steps")
+    if lanes is not None:
+        lanes = validate.positive_int(lanes, "lanes")
     f_inf_mhz = _mhz(env_params.frequency_hz)
+    args = (actor, env_params, noise, episodes, bool(greedy), chunk_steps)
+    extra: tuple = ()
+    if horizon is not None:
+        horizon = validate.positive_int(horizon, "horizon", hi=validate.INT32_MAX)
+        if horizon < env_params.max_steps:
+            raise ValueError(f"horizon {horizon} is shorter than the episode "
+                             f"({env_params.max_steps} steps)")
+        if steps_alike_traced(env_params):
+            wide = env_params.replace(frequency_hz=float(horizon), episode_seconds=1.0)
+            args = (actor, wide, noise, episodes, bool(greedy), chunk_steps)
+            extra = (np.float32(env_params.tau), np.int32(env_params.max_steps),
+                     np.uint32(f_inf_mhz))
+    whole, setup, advance = _batch_programs(*args, shared=bool(extra))
 
     if lanes is None:
-        @jax.jit
-        def fn(key, params, train_mhz, seeds, modes, shots):
-            keys, idx_a, mode_e, shots_e = _lane_index(key, f_inf_mhz, train_mhz, seeds,
-                                                       modes, shots, episodes)
-            flat_params = jax.tree.map(lambda x: x[idx_a], params)
-            steps = jax.vmap(lambda k, p, m, n: one(k, p, mitigate=m, shots=n))(
-                keys, flat_params, mode_e, shots_e)
-            return steps.reshape(train_mhz.shape[0], modes.shape[0], shots.shape[0],
-                                 episodes)
-
-        return fn
-
-    lanes = validate.positive_int(lanes, "lanes")
-    chunk_steps = validate.positive_int(chunk_steps, "chunk_steps")
-    advance_one = functools.partial(episode_advance, env_params=env_params, actor=actor,
-                                    noise=noise, greedy=greedy, max_advance=chunk_steps)
-
-    @jax.jit
-    def setup(key, train_mhz, seeds, modes, shots):
-        keys, idx_a, mode_e, shots_e = _lane_index(key, f_inf_mhz, train_mhz, seeds,
-                                                   modes, shots, episodes)
-        k_run, start = jax.vmap(lambda k: episode_start(k, env_params))(keys)
-        return k_run, start, idx_a, mode_e, shots_e
-
-    @jax.jit
-    def advance(params, lane, fresh, idle, carry, k_run, start, idx_a, mode_e, shots_e):
-        def refill(c, s):
-            f = fresh.reshape(fresh.shape + (1,) * (c.ndim - 1))
-            return jnp.where(f, s[lane], c)
-
-        carry = jax.tree.map(refill, carry, start)
-        carry = carry[:3] + (carry[3] | idle,)
-        p = jax.tree.map(lambda x: x[idx_a[lane]], params)
-        return jax.vmap(lambda k, c, p, m, n: advance_one(k, c, p, mitigate=m, shots=n))(
-            k_run[lane], carry, p, mode_e[lane], shots_e[lane])
+        return lambda *a: whole(*a, *extra)
 
     def fn(key, params, train_mhz, seeds, modes, shots):
-        k_run, start, idx_a, mode_e, shots_e = setup(key, train_mhz, seeds, modes, shots)
+        k_run, start, idx_a, mode_e, shots_e = setup(key, train_mhz, seeds, modes, shots,
+                                                     *extra)
         n = int(idx_a.shape[0])
         w = min(lanes, n)
         out = np.zeros(n, np.int32)
@@ -505,7 +501,7 @@ def make_batch_fn(actor, env_params: CartPoleParams, noise: NoiseProfile | None,
         queued = w  # episodes [queued, n) wait for a lane
         while not idle.all():
             carry = advance(params, lane, fresh, idle, carry, k_run, start, idx_a, mode_e,
-                            shots_e)
+                            shots_e, *extra)
             t, done = np.asarray(carry[0]), np.asarray(carry[3])
             ended = ~idle & (done | (t >= env_params.max_steps))
             out[lane[ended]] = t[ended]
@@ -520,6 +516,59 @@ def make_batch_fn(actor, env_params: CartPoleParams, noise: NoiseProfile | None,
         return out.reshape(len(train_mhz), len(modes), len(shots), episodes)
 
     return fn
+
+
+@functools.lru_cache(maxsize=16)
+def _batch_programs(actor, env_params: CartPoleParams, noise, episodes: int, greedy: bool,
+                    chunk_steps: int, *, shared: bool):
+    """The jitted ``(whole, setup, advance)`` of :func:`make_batch_fn` for ``env_params``;
+    with ``shared``, each takes the frequency's ``(tau, step_limit, mHz)`` as its last
+    three arguments (one program for every frequency run in ``env_params``'s episodes)."""
+
+    def env_of(*episode):
+        if not shared:
+            return env_params, _mhz(env_params.frequency_hz)
+        tau, step_limit, f_mhz = episode
+        return env_params.replace(tau=tau, step_limit=step_limit), f_mhz
+
+    @jax.jit
+    def whole(key, params, train_mhz, seeds, modes, shots, *episode):
+        env, f_mhz = env_of(*episode)
+        one = functools.partial(evaluate, env_params=env, actor=actor, noise=noise,
+                                greedy=greedy)
+        keys, idx_a, mode_e, shots_e = _lane_index(key, f_mhz, train_mhz, seeds, modes,
+                                                   shots, episodes)
+        flat_params = jax.tree.map(lambda x: x[idx_a], params)
+        steps = jax.vmap(lambda k, p, m, n: one(k, p, mitigate=m, shots=n))(
+            keys, flat_params, mode_e, shots_e)
+        return steps.reshape(train_mhz.shape[0], modes.shape[0], shots.shape[0], episodes)
+
+    @jax.jit
+    def setup(key, train_mhz, seeds, modes, shots, *episode):
+        env, f_mhz = env_of(*episode)
+        keys, idx_a, mode_e, shots_e = _lane_index(key, f_mhz, train_mhz, seeds, modes,
+                                                   shots, episodes)
+        k_run, start = jax.vmap(lambda k: episode_start(k, env))(keys)
+        return k_run, start, idx_a, mode_e, shots_e
+
+    @jax.jit
+    def advance(params, lane, fresh, idle, carry, k_run, start, idx_a, mode_e, shots_e,
+                *episode):
+        env, _ = env_of(*episode)
+        advance_one = functools.partial(episode_advance, env_params=env, actor=actor,
+                                        noise=noise, greedy=greedy, max_advance=chunk_steps)
+
+        def refill(c, s):
+            f = fresh.reshape(fresh.shape + (1,) * (c.ndim - 1))
+            return jnp.where(f, s[lane], c)
+
+        carry = jax.tree.map(refill, carry, start)
+        carry = carry[:3] + (carry[3] | idle,)
+        p = jax.tree.map(lambda x: x[idx_a[lane]], params)
+        return jax.vmap(lambda k, c, p, m, n: advance_one(k, c, p, mitigate=m, shots=n))(
+            k_run[lane], carry, p, mode_e[lane], shots_e[lane])
+
+    return whole, setup, advance
 
 
 @dataclasses.dataclass(frozen=True)
@@ -681,11 +730,14 @@ def run_transfer(key: jax.Array, agents: AgentBatch, *,
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(f_inf), desc="inference", unit="f_inf", dynamic_ncols=True)
+    # one program for every f_inf: episodes of the longest one's steps
+    horizon = max(CartPoleParams(frequency_hz=f, episode_seconds=episode_seconds).max_steps
+                  for f in f_inf)
     for i, f in enumerate(f_inf):
         t0 = time.perf_counter()
         env = CartPoleParams(frequency_hz=f, episode_seconds=episode_seconds)
         fn = make_batch_fn(agents.actor, env, noise, episodes=int(episodes), greedy=greedy,
-                           lanes=lanes)
+                           lanes=lanes, horizon=horizon)
         steps = np.asarray(fn(key, agents.actor_params, train_mhz, seeds_arr, modes_arr,
                               shots_arr))
         out[:, i] = steps * env.tau

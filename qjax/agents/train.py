@@ -67,6 +67,7 @@ from qjax.agents.update import (
     packed_block_grads,
     update_options,
 )
+from qjax.env import steps_alike_traced
 
 __all__ = [
     "AgentFns",
@@ -323,18 +324,10 @@ def horizon_config(config: TrainConfig, horizon: int) -> TrainConfig:
     return config.replace(frequency_hz=float(horizon), episode_seconds=1.0)
 
 
-def _merges_step(env) -> bool:
-    """Whether ``env``'s step ``tau`` equals ``masspole * length`` in float32 (20 Hz for
-    CartPole-v1): then XLA merges the compiled-in ``tau * thetaacc`` with the dynamics'
-    ``polemass_length * thetaacc`` (one multiply, then not fused into the additions), so
-    its program rounds differently from one taking ``tau`` as an argument."""
-    return bool(np.float32(env.tau) == np.float32(env.polemass_length))
-
-
 @functools.lru_cache(maxsize=32)
 def _trainer(static: TrainConfig, options: UpdateOptions,
              horizon: int | None = None) -> Trainer:
-    if horizon is None or _merges_step(static.env_params):
+    if horizon is None or not steps_alike_traced(static.env_params):
         return _bind(_core(static, options, False), ())
     env = static.env_params
     episode = (np.float32(env.tau), np.int32(env.max_steps))
@@ -673,7 +666,7 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             depend on it (the padded steps hold zeros; the same episodes, returns and
             parameters bit for bit): a config whose ``1/f`` equals ``masspole *
             length`` (20 Hz for CartPole-v1) keeps its own program, as XLA rounds its
-            compiled-in step differently (:func:`_merges_step`).
+            compiled-in step differently (:func:`qjax.env.steps_alike_traced`).
     Returns:
         :class:`EnsembleResult`.
     """

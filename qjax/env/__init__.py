@@ -12,6 +12,7 @@ from qjax.env.cartpole import (
     reset,
     stack_params,
     step,
+    steps_alike_traced,
 )
 from qjax.env.features import encode_beta, reduced_state
 
@@ -29,4 +30,5 @@ __all__ = [
     "reset",
     "stack_params",
     "step",
+    "steps_alike_traced",
 ]

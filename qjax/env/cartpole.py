@@ -37,6 +37,7 @@ __all__ = [
     "reset",
     "stack_params",
     "step",
+    "steps_alike_traced",
 ]
 
 #: The control frequencies of the paper's transfer study (Hz). The paper's "33 Hz" is
@@ -254,6 +255,17 @@ def stack_params(params: Sequence[CartPoleParams]) -> CartPoleParams:
                 "episode_seconds, integrator) or in having a reward band; vmap runs one "
                 "episode length: vary tau instead of frequency_hz")
     return jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *params)
+
+
+def steps_alike_traced(params: CartPoleParams) -> bool:
+    """Whether ``params``'s episodes step bit for bit the same in a program that takes
+    ``tau`` and ``step_limit`` as arguments (another frequency's program, ``step_limit``)
+    as in one that compiles them in. False only where ``tau`` equals ``masspole * length``
+    in float32 (20 Hz for CartPole-v1): compiled in, XLA merges ``tau * thetaacc`` with the
+    dynamics' ``polemass_length * thetaacc`` into one multiply, which it then does not
+    fuse into the additions after it (XLA's CPU code fuses a multiply and an add into one
+    rounding elsewhere), so the two programs round differently."""
+    return bool(np.float32(params.tau) != np.float32(params.polemass_length))
 
 
 #: CartPole-v1 at 50 Hz, 10 s episodes (immutable; the default of ``reset``/``step``).
