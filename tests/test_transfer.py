@@ -145,6 +145,21 @@ def test_batch_uses_documented_keys_and_shares_them_across_modes(agents, steps_f
     np.testing.assert_array_equal(got, steps)
     # episodes of many lengths, several longer than a chunk
     assert len(set(steps.ravel().tolist())) > 5 and (steps > 7).sum() > 5
+    # in the program of 4x longer episodes (tau, step limit and key as arguments), whole
+    # and in lanes: the same steps, episodes truncated at the (short) cap included
+    short = env.replace(episode_seconds=0.4)
+    batch = (key, agents.actor_params,
+             jnp.asarray([25_000, 25_000, 50_000, 50_000], jnp.uint32),
+             jnp.asarray(agents.seeds, jnp.uint32), jnp.asarray([False, True]),
+             jnp.asarray(shots, jnp.uint32))
+    own = np.asarray(make_batch_fn(agents.actor, short, NOISE, episodes=3)(*batch))
+    assert (own == short.max_steps).sum() > 5 and (own < short.max_steps).sum() > 5
+    for kw in ({}, {"lanes": 5, "chunk_steps": 7}):
+        wide = make_batch_fn(agents.actor, short, NOISE, episodes=3,
+                             horizon=4 * short.max_steps, **kw)
+        np.testing.assert_array_equal(wide(*batch), own)
+    with pytest.raises(ValueError, match="shorter than the episode"):
+        make_batch_fn(agents.actor, env, NOISE, episodes=3, horizon=env.max_steps - 1)
 
 
 @pytest.fixture(scope="module")

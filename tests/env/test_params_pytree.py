@@ -171,3 +171,27 @@ def test_bad_step_limits_refused():
         with pytest.raises(ValueError, match="step_limit"):
             p.replace(step_limit=bad)
     assert len(jax.tree.leaves(p.replace(step_limit=100))) == 9  # a leaf once set
+
+
+def test_steps_alike_traced_says_where_a_passed_in_step_rounds_differently():
+    """One step from 20000 random states at each paper frequency, ``tau`` and the step
+    limit compiled in against passed in to a 100 Hz program: bit for bit the same exactly
+    where :func:`qjax.env.steps_alike_traced` says so (all but 20 Hz, whose step equals
+    masspole * length; there the velocities differ in the last bits)."""
+    rng = np.random.default_rng(0)
+    n = 20000
+    s = qenv.CartPoleState(*(jnp.asarray(rng.uniform(-0.2, 0.2, n), jnp.float32)
+                             for _ in range(4)), time=jnp.zeros(n, jnp.int32))
+    act = jnp.asarray(rng.integers(0, 2, n), jnp.int32)
+    wide = qenv.CartPoleParams(frequency_hz=100.0)
+    passed = jax.jit(jax.vmap(lambda s, a, tau, limit: qenv.step(
+        None, s, a, wide.replace(tau=tau, step_limit=limit))[0], in_axes=(0, 0, None, None)))
+    alike = {}
+    for f in qenv.PAPER_FREQUENCIES_HZ:
+        p = qenv.CartPoleParams(frequency_hz=f)
+        own = jax.jit(jax.vmap(lambda s, a, p=p: qenv.step(None, s, a, p)[0]))(s, act)
+        got = passed(s, act, np.float32(p.tau), np.int32(p.max_steps))
+        np.testing.assert_allclose(got, own, rtol=1e-6, atol=1e-7)
+        alike[f] = bool(np.array_equal(got, own))
+        assert alike[f] == qenv.steps_alike_traced(p), (f, alike[f])
+    assert not alike[20.0] and sum(alike.values()) == 4
