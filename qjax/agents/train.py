@@ -352,9 +352,10 @@ def _bind(core: Trainer, episode: tuple) -> Trainer:
 
 @functools.lru_cache(maxsize=32)
 def _core(static: TrainConfig, options: UpdateOptions, shared: bool) -> Trainer:
-    """The trainer of ``static``; with ``shared``, every function but ``init`` takes the
-    episode's ``(tau, step_limit)`` as a last, traced argument (one program for every
-    frequency run in ``static``'s buffers)."""
+    """The trainer of ``static``. With ``shared``, every function but ``init`` is called
+    with the episode's ``(tau, step_limit)`` as a last, traced argument (one program for
+    every frequency run in ``static``'s buffers); without, with none (``static``'s own
+    constants). ``shared`` is part of the cache key: the two kinds' programs differ."""
     fns0 = agent_fns(static, options)
     packed = packs_update(static)
     vmapped = functools.partial(jax.vmap, axis_name=_AXIS)

@@ -152,9 +152,11 @@ class CartPoleParams:
             )
         if self.tau is None:
             object.__setattr__(self, "tau", 1.0 / self.frequency_hz)
-        for name in _LEAF_FIELDS[:-1]:
-            if not (name == "reward_band_radians" and self.reward_band_radians is None):
-                _check_leaf(name, getattr(self, name))
+        for name in _LEAF_FIELDS:
+            if name == "step_limit" or (name == "reward_band_radians"
+                                        and self.reward_band_radians is None):
+                continue
+            _check_leaf(name, getattr(self, name))
         if self.step_limit is not None and not isinstance(self.step_limit, jax.core.Tracer):
             limit = np.asarray(self.step_limit)
             if not (np.issubdtype(limit.dtype, np.integer) and np.all(limit >= 1)

@@ -107,7 +107,7 @@ class CartPoleEnv(gymnasium.Env):
         self.state, term = _step64(self.params, self.state, int(action), batched=False)
         self.steps += 1
         terminated = bool(term)
-        truncated = self.steps >= self.params.max_steps  # as Gymnasium's TimeLimit
+        truncated = self.steps >= self.params.episode_steps  # as Gymnasium's TimeLimit
         return self.state.astype(np.float32), 1.0, terminated, truncated, {}
 
 
@@ -155,7 +155,7 @@ class CartPoleVectorEnv(VectorEnv):
         nxt, terminated = _step64(self.params, self.state.T, actions, batched=True)
         self.state = nxt.T.copy()
         self.steps += 1
-        truncated = self.steps >= self.params.max_steps
+        truncated = self.steps >= self.params.episode_steps
         reward = np.ones(self.num_envs, np.float32)
         done = self.prev_done
         self.state[:, done] = self.np_random.uniform(low=-0.05, high=0.05, size=(4, done.sum()))

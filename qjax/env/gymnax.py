@@ -74,8 +74,9 @@ class CartPoleEnv(environment.Environment[CartPoleState, CartPoleParams]):
         return observation(state)
 
     def is_truncated(self, state: CartPoleState, params: CartPoleParams) -> jax.Array:
-        """The episode has run ``params.max_steps = round(episode_seconds * frequency_hz)``."""
-        return state.time >= params.max_steps
+        """The episode has run ``params.episode_steps`` (``max_steps = round(episode_seconds
+        * frequency_hz)`` unless a ``step_limit`` is set)."""
+        return state.time >= params.episode_steps
 
     def is_terminated(self, state: CartPoleState, params: CartPoleParams) -> jax.Array:
         """The pole passed ``theta_threshold_radians`` or the cart ``x_threshold``."""

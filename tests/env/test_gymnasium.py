@@ -53,6 +53,12 @@ def test_truncation_at_max_steps():
     env.reset(seed=0)
     flags = [env.step(1)[2:4] for _ in range(20)]
     assert flags[-1] == (False, True) and not any(t for _, t in flags[:-1])
+    # a step limit truncates earlier, as a shorter TimeLimit would
+    env = gymnasium.make("qjax/CartPole-v1", frequency_hz=20, episode_seconds=1.0,
+                         step_limit=7, x_threshold=1e9, theta_threshold_radians=1e9)
+    env.reset(seed=0)
+    flags = [env.step(1)[2:4] for _ in range(7)]
+    assert flags[-1] == (False, True) and not any(t for _, t in flags[:-1])
 
 
 def test_vector_env_equals_gymnasium_vector_env():
