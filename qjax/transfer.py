@@ -323,7 +323,8 @@ def train_or_load(recipe: str, train_frequencies_hz: Sequence[float], seeds: Seq
     interrupted one resumes; a directory holding a different run is refused by the trainer.
     The ensembles train at once on ``workers`` threads, the highest ``f_train`` (the
     longest episodes) first (:func:`qjax.parallel.train_concurrently`: each ensemble's
-    result is the one it has alone).
+    result is the one it has alone), in one compiled program (``train(horizon=)`` the
+    longest episode; the same results as a program per frequency).
 
     Returns:
         ``(agents, summary, returns)``: the stacked actors; per ``f_train`` label the

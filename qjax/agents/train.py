@@ -95,6 +95,7 @@ __all__ = [
     "rollout_group",
     "rollout_shares",
     "seed_key",
+    "shares_programs",
     "static_config",
     "train",
     "train_batch",
@@ -312,22 +313,28 @@ def make_train(config: TrainConfig, options: UpdateOptions | None = None, *,
 def horizon_config(config: TrainConfig, horizon: int) -> TrainConfig:
     """The static config whose program runs ``config``'s episodes in buffers of ``horizon``
     steps (its ``max_steps``), the same for every frequency and episode length; ``tau`` and
-    the step limit then come in as arguments. Refused where the update's blocks would
-    differ (an episode shorter than ``block_steps``) or ``horizon`` is too short."""
+    the step limit then come in as arguments. Refused where ``horizon`` is shorter than
+    ``config``'s episode."""
     horizon = validate.positive_int(horizon, "horizon", hi=validate.INT32_MAX)
     if horizon < config.max_steps:
         raise ValueError(f"horizon {horizon} is shorter than the episode "
                          f"({config.max_steps} steps)")
-    if config.max_steps < config.block_steps and horizon != config.max_steps:
-        raise ValueError(f"a horizon needs episodes of at least block_steps = "
-                         f"{config.block_steps} steps (this one: {config.max_steps})")
     return config.replace(frequency_hz=float(horizon), episode_seconds=1.0)
+
+
+def shares_programs(config: TrainConfig) -> bool:
+    """Whether ``train(horizon=)`` runs ``config`` in the horizon's shared program (else in
+    its own, with the same results): not where XLA rounds its step differently as an
+    argument (:func:`qjax.env.steps_alike_traced`, 20 Hz) or where its episode is shorter
+    than ``block_steps`` (its update's block, ``min(block_steps, max_steps)``, would
+    differ from the horizon's)."""
+    return steps_alike_traced(config.env_params) and config.max_steps >= config.block_steps
 
 
 @functools.lru_cache(maxsize=32)
 def _trainer(static: TrainConfig, options: UpdateOptions,
              horizon: int | None = None) -> Trainer:
-    if horizon is None or not steps_alike_traced(static.env_params):
+    if horizon is None or not shares_programs(static):
         return _bind(_core(static, options, False), ())
     env = static.env_params
     episode = (np.float32(env.tau), np.int32(env.max_steps))
@@ -665,9 +672,10 @@ def train(config: TrainConfig, seeds: Sequence[int], *, out_dir=None, resume: bo
             its compiled programs when they pass the same ``horizon``. None (default):
             the config's own program, its frequency compiled in. The results do not
             depend on it (the padded steps hold zeros; the same episodes, returns and
-            parameters bit for bit): a config whose ``1/f`` equals ``masspole *
-            length`` (20 Hz for CartPole-v1) keeps its own program, as XLA rounds its
-            compiled-in step differently (:func:`qjax.env.steps_alike_traced`).
+            parameters bit for bit). A config whose ``1/f`` equals ``masspole *
+            length`` (20 Hz for CartPole-v1: XLA rounds its compiled-in step
+            differently) or whose episode is shorter than ``block_steps`` keeps its own
+            program (:func:`shares_programs`).
     Returns:
         :class:`EnsembleResult`.
     """

@@ -843,5 +843,8 @@ def test_bad_horizons_refused():
     for bad, match in ((14, "shorter than the episode"), (0, "horizon"), (2.5, "horizon")):
         with pytest.raises(ValueError, match=match):
             train(cfg, [0], progress=False, horizon=bad)
-    with pytest.raises(ValueError, match="block_steps"):
-        train(cfg.replace(block_steps=50), [0], progress=False, horizon=30)
+    # an episode shorter than a block keeps its own program (its block would differ)
+    from qjax.agents import make_train
+
+    short = cfg.replace(block_steps=50)
+    assert make_train(short, horizon=30) is make_train(short)
