@@ -238,8 +238,9 @@ def stack_params(params: Sequence[CartPoleParams]) -> CartPoleParams:
 
     Args:
         params: ``n >= 1`` :class:`CartPoleParams` with the same static fields
-            (``frequency_hz``, ``episode_seconds``, ``integrator``: one episode length) and
-            all or none with a ``reward_band_radians``.
+            (``frequency_hz``, ``episode_seconds``, ``integrator``: one episode length),
+            all or none with a ``reward_band_radians`` and all or none with a
+            ``step_limit`` (stacked limits: each member truncated at its own).
 
     Returns:
         One :class:`CartPoleParams` whose leaves have shape ``(n,)``.
@@ -254,8 +255,9 @@ def stack_params(params: Sequence[CartPoleParams]) -> CartPoleParams:
         if jax.tree.structure(p) != treedef:
             raise ValueError(
                 f"params[{i}] differs from params[0] in a static field (frequency_hz, "
-                "episode_seconds, integrator) or in having a reward band; vmap runs one "
-                "episode length: vary tau instead of frequency_hz")
+                "episode_seconds, integrator) or in having a reward band or a step limit; "
+                "vmap runs one episode length: vary tau (and step_limit) instead of "
+                "frequency_hz")
     return jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *params)
 
 

@@ -171,6 +171,16 @@ def test_bad_step_limits_refused():
         with pytest.raises(ValueError, match="step_limit"):
             p.replace(step_limit=bad)
     assert len(jax.tree.leaves(p.replace(step_limit=100))) == 9  # a leaf once set
+    with pytest.raises(ValueError, match="step limit"):
+        qenv.stack_params([p, p.replace(step_limit=100)])
+    # stacked limits: each member of one vmapped program truncated at its own
+    wide = qenv.CartPoleParams(frequency_hz=100.0, x_threshold=1e9,
+                               theta_threshold_radians=1e9)
+    both = qenv.stack_params([wide.replace(tau=0.04, step_limit=250),
+                              wide.replace(tau=0.01, step_limit=1000)])
+    _, s0 = qenv.reset(jax.random.key(0), wide)
+    trunc = jax.jit(jax.vmap(lambda p: _controlled_episode(p, s0, 1000)[3]))(both)
+    assert [np.flatnonzero(np.asarray(t))[0] for t in trunc] == [249, 999]
 
 
 def test_steps_alike_traced_says_where_a_passed_in_step_rounds_differently():
