@@ -50,7 +50,9 @@ from qjax.agents.evaluate import episode_advance, episode_start, evaluate
 from qjax.env import (
     PAPER_FREQUENCIES_HZ,
     CartPoleParams,
+    episode_arguments,
     frequency_label,
+    horizon_params,
     paper_frequency,
     steps_alike_traced,
 )
@@ -475,15 +477,10 @@ def make_batch_fn(actor, env_params: CartPoleParams, noise: NoiseProfile | None,
     args = (actor, env_params, noise, episodes, bool(greedy), chunk_steps)
     extra: tuple = ()
     if horizon is not None:
-        horizon = validate.positive_int(horizon, "horizon", hi=validate.INT32_MAX)
-        if horizon < env_params.max_steps:
-            raise ValueError(f"horizon {horizon} is shorter than the episode "
-                             f"({env_params.max_steps} steps)")
+        wide = horizon_params(env_params, horizon)
         if steps_alike_traced(env_params):
-            wide = env_params.replace(frequency_hz=float(horizon), episode_seconds=1.0)
             args = (actor, wide, noise, episodes, bool(greedy), chunk_steps)
-            extra = (np.float32(env_params.tau), np.int32(env_params.max_steps),
-                     np.uint32(f_inf_mhz))
+            extra = (*episode_arguments(env_params), np.uint32(f_inf_mhz))
     whole, setup, advance = _batch_programs(*args, shared=bool(extra))
 
     if lanes is None:

@@ -67,7 +67,7 @@ from qjax.agents.update import (
     packed_block_grads,
     update_options,
 )
-from qjax.env import steps_alike_traced
+from qjax.env import episode_arguments, horizon_params, steps_alike_traced
 
 __all__ = [
     "AgentFns",
@@ -315,11 +315,9 @@ def horizon_config(config: TrainConfig, horizon: int) -> TrainConfig:
     steps (its ``max_steps``), the same for every frequency and episode length; ``tau`` and
     the step limit then come in as arguments. Refused where ``horizon`` is shorter than
     ``config``'s episode."""
-    horizon = validate.positive_int(horizon, "horizon", hi=validate.INT32_MAX)
-    if horizon < config.max_steps:
-        raise ValueError(f"horizon {horizon} is shorter than the episode "
-                         f"({config.max_steps} steps)")
-    return config.replace(frequency_hz=float(horizon), episode_seconds=1.0)
+    wide = horizon_params(config.env_params, horizon)
+    return config.replace(frequency_hz=wide.frequency_hz,
+                          episode_seconds=wide.episode_seconds)
 
 
 def shares_programs(config: TrainConfig) -> bool:
@@ -336,8 +334,7 @@ def _trainer(static: TrainConfig, options: UpdateOptions,
              horizon: int | None = None) -> Trainer:
     if horizon is None or not shares_programs(static):
         return _bind(_core(static, options, False), ())
-    env = static.env_params
-    episode = (np.float32(env.tau), np.int32(env.max_steps))
+    episode = episode_arguments(static.env_params)
     return _bind(_core(horizon_config(static, horizon), options, True), (episode,))
 
 

@@ -31,7 +31,9 @@ __all__ = [
     "CartPoleParams",
     "CartPoleState",
     "check_action",
+    "episode_arguments",
     "frequency_label",
+    "horizon_params",
     "observation",
     "paper_frequency",
     "reset",
@@ -259,6 +261,24 @@ def stack_params(params: Sequence[CartPoleParams]) -> CartPoleParams:
                 "vmap runs one episode length: vary tau (and step_limit) instead of "
                 "frequency_hz")
     return jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *params)
+
+
+def horizon_params(params: CartPoleParams, horizon: int) -> CartPoleParams:
+    """``params``'s physics in the program of episodes of ``horizon`` steps (its
+    ``max_steps``): the one program of every frequency and episode length run with that
+    horizon, each passing its :func:`episode_arguments`. Refused where ``horizon`` is
+    shorter than ``params``'s episode."""
+    horizon = validate.positive_int(horizon, "horizon", hi=validate.INT32_MAX)
+    if horizon < params.max_steps:
+        raise ValueError(f"horizon {horizon} is shorter than the episode "
+                         f"({params.max_steps} steps)")
+    return params.replace(frequency_hz=float(horizon), episode_seconds=1.0)
+
+
+def episode_arguments(params: CartPoleParams) -> tuple[np.float32, np.int32]:
+    """``(tau, step_limit)`` of ``params``'s episodes, as arguments of a
+    :func:`horizon_params` program (``replace(tau=..., step_limit=...)`` there)."""
+    return np.float32(params.tau), np.int32(params.max_steps)
 
 
 def steps_alike_traced(params: CartPoleParams) -> bool:
