@@ -51,6 +51,7 @@ from qjax.env import (
     PAPER_FREQUENCIES_HZ,
     CartPoleParams,
     episode_arguments,
+    episode_params,
     frequency_label,
     horizon_params,
     paper_frequency,
@@ -527,7 +528,7 @@ def _batch_programs(actor, env_params: CartPoleParams, noise, episodes: int, gre
         if not shared:
             return env_params, _mhz(env_params.frequency_hz)
         tau, step_limit, f_mhz = episode
-        return env_params.replace(tau=tau, step_limit=step_limit), f_mhz
+        return episode_params(env_params, tau, step_limit), f_mhz
 
     @jax.jit
     def whole(key, params, train_mhz, seeds, modes, shots, *episode):

@@ -40,7 +40,7 @@ from qjax.parallel import pad_batch, trim
 from qjax.quantum.sampling import binomial_uniforms
 
 __all__ = ["ActorInputs", "CollectStages", "Collected", "CriticInputs", "EpisodeKeys",
-           "Rollout", "Transition", "any_agent", "episode_env", "episode_keys", "in_groups",
+           "Rollout", "Transition", "any_agent", "episode_keys", "in_groups",
            "keeps_pqc_estimates", "make_collect", "make_collect_stages", "make_rollout"]
 
 
@@ -181,7 +181,7 @@ def make_rollout(config: TrainConfig, actor, env_params: CartPoleParams | None =
     (after its end an agent's carry holds ``s_T`` and its steps are invalid). With
     ``finished`` the agent plays no step (its episode is empty, ``s_T`` the reset state).
     ``env_params`` (default ``config.env_params``) may carry a traced ``tau`` and
-    ``step_limit`` (:func:`episode_env`); its ``max_steps`` must be ``config.max_steps``.
+    ``step_limit`` (:func:`qjax.env.episode_params`); its ``max_steps`` must be ``config.max_steps``.
     """
     env_params = config.env_params if env_params is None else env_params
     max_steps = env_params.max_steps
@@ -318,12 +318,6 @@ class CollectStages(NamedTuple):
 
     rollout: Any
     finish: Any
-
-
-def episode_env(config: TrainConfig, tau, step_limit) -> CartPoleParams:
-    """``config``'s environment running episodes of ``step_limit`` steps of ``tau`` s
-    (either may be traced): another frequency's episodes in ``config``'s program."""
-    return config.env_params.replace(tau=tau, step_limit=step_limit)
 
 
 def make_collect_stages(config: TrainConfig, actor, critic,

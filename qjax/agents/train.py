@@ -51,7 +51,7 @@ import optax
 from jax import lax
 
 from qjax import validate
-from qjax.agents.acting import CollectStages, Transition, episode_env, make_collect_stages
+from qjax.agents.acting import CollectStages, Transition, make_collect_stages
 from qjax.agents.config import TrainConfig
 from qjax.agents.state import (
     BlockLayout,
@@ -67,7 +67,7 @@ from qjax.agents.update import (
     packed_block_grads,
     update_options,
 )
-from qjax.env import episode_arguments, horizon_params, steps_alike_traced
+from qjax.env import episode_arguments, episode_params, horizon_params, steps_alike_traced
 
 __all__ = [
     "AgentFns",
@@ -155,7 +155,7 @@ def agent_fns(config: TrainConfig, options: UpdateOptions | None = None,
     window, block length); hyperparameters come from each state's ``hparams``; ``options``
     (default: those ``config`` needs) says which optional update terms are compiled in;
     ``env_params`` (default ``config.env_params``) may run another frequency's episodes
-    (:func:`~qjax.agents.acting.episode_env`)."""
+    (:func:`qjax.env.episode_params`)."""
     actor, critic = config.make_models()
     adam = optax.scale_by_adam(b1=config.adam_b1, b2=config.adam_b2)
     stages = make_collect_stages(config, actor, critic, env_params)
@@ -368,7 +368,7 @@ def _core(static: TrainConfig, options: UpdateOptions, shared: bool) -> Trainer:
         if not episode:
             return fns0
         (tau, step_limit), = episode
-        return agent_fns(static, options, episode_env(static, tau, step_limit))
+        return agent_fns(static, options, episode_params(static.env_params, tau, step_limit))
 
     def episode_fn(*episode):
         f = fns(*episode)
@@ -439,7 +439,7 @@ def _core(static: TrainConfig, options: UpdateOptions, shared: bool) -> Trainer:
             return one
         if packed:
             return lambda states, *episode: _packed_shares(
-                functools.partial(_last, one, episode), threads, split, joined, states)
+                lambda s: one(s, *episode), threads, split, joined, states)
 
         def run(states, *episode):
             n = jax.tree.leaves(states)[0].shape[0]
@@ -465,11 +465,6 @@ def _core(static: TrainConfig, options: UpdateOptions, shared: bool) -> Trainer:
                    layout=BlockLayout.of(static), packed=packed,
                    threaded_chunk=threaded_chunk, compiled_chunk=compiled_chunk,
                    shares=shares)
-
-
-def _last(f, extra: tuple, *args):
-    """``f(*args, *extra)``."""
-    return f(*args, *extra)
 
 
 def rollout_shares(n: int, threads: int) -> list[tuple[int, int]]:

@@ -32,6 +32,7 @@ __all__ = [
     "CartPoleState",
     "check_action",
     "episode_arguments",
+    "episode_params",
     "frequency_label",
     "horizon_params",
     "observation",
@@ -277,8 +278,14 @@ def horizon_params(params: CartPoleParams, horizon: int) -> CartPoleParams:
 
 def episode_arguments(params: CartPoleParams) -> tuple[np.float32, np.int32]:
     """``(tau, step_limit)`` of ``params``'s episodes, as arguments of a
-    :func:`horizon_params` program (``replace(tau=..., step_limit=...)`` there)."""
+    :func:`horizon_params` program (:func:`episode_params` there)."""
     return np.float32(params.tau), np.int32(params.max_steps)
+
+
+def episode_params(params: CartPoleParams, tau, step_limit) -> CartPoleParams:
+    """``params`` (a :func:`horizon_params` program's) running the episodes whose
+    :func:`episode_arguments` are ``(tau, step_limit)`` (either may be traced)."""
+    return params.replace(tau=tau, step_limit=step_limit)
 
 
 def steps_alike_traced(params: CartPoleParams) -> bool:
