@@ -59,7 +59,7 @@ import numpy as np
 
 from benchmarks._common import base_parser, time_call, write_json
 from qjax.agents import TrainConfig, init_batch, make_train, train
-from qjax.agents.train import _trainer, usable_cores
+from qjax.agents.train import release_programs, usable_cores
 from qjax.models import MODEL_NAMES
 
 #: circuit evaluations per agent-step: acting (actor), the update's forward passes (the
@@ -123,12 +123,12 @@ class _CompileClock:
 
 
 def fresh_programs() -> None:
-    """Drop the compiled programs this process holds (JAX's in-memory caches and the
-    trainer cache), so that a pass pays what a fresh process pays on a warm persistent
-    cache (tracing, lowering, reading the cache back), and a long run does not exhaust the
-    process's memory mappings (each executable keeps its own)."""
-    jax.clear_caches()
-    _trainer.cache_clear()
+    """Drop the compiled programs this process holds (JAX's in-memory caches and every
+    trainer's programs, :func:`qjax.agents.train.release_programs`), so that a pass pays
+    what a fresh process pays on a warm persistent cache (tracing, lowering, reading the
+    cache back), and a long run does not exhaust the process's memory mappings (each
+    executable keeps its own)."""
+    release_programs()
 
 
 def rollout_share(config: TrainConfig, state, repeats: int) -> float:

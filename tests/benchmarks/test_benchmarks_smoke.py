@@ -263,3 +263,33 @@ def test_loop_profile():
     assert lp["chunk_sync_steps"] == max(510, 50, 65) + max(500, 90, 221)
     assert lp["longest_agent_steps"] == 1010
     assert lp["pairs"] == (1 + 10 + 10) + (1 + 1 + 1 + 1) + (2 + 1 + 3 + 3)
+
+
+def test_fresh_programs_makes_the_next_pass_trace_again():
+    """A pass after :func:`benchmarks.floor.fresh_programs` pays what a fresh process pays:
+    it traces every program the process's first pass traced (JAX's trace events, by
+    function name), none taken from a compiled program the process still holds."""
+    import jax
+
+    from benchmarks.floor import fresh_programs
+    from qjax.agents import TrainConfig, train
+
+    traced: list[str] = []
+
+    def listen(event, _duration, fun_name=None, **_):
+        if event == "/jax/core/compile/jaxpr_trace_duration":
+            traced.append(fun_name)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    config = TrainConfig(model="hybrid_exact", episode_seconds=0.6, episodes=4,
+                         solve_window=3, block_steps=10, actor_lr=0.0123)
+    passes = []
+    for fresh in (False, False, True):
+        if fresh:
+            fresh_programs()
+        traced.clear()
+        train(config, [0, 1], progress=False)
+        passes.append(set(traced))
+    first, held, after = passes
+    assert "run" in first and "run" not in held  # (the chunk program, held after pass one)
+    assert first <= after, first - after
