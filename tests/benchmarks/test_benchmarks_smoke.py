@@ -280,16 +280,19 @@ def test_fresh_programs_makes_the_next_pass_trace_again():
         if event == "/jax/core/compile/jaxpr_trace_duration":
             traced.append(fun_name)
 
-    jax.monitoring.register_event_duration_secs_listener(listen)
     config = TrainConfig(model="hybrid_exact", episode_seconds=0.6, episodes=4,
                          solve_window=3, block_steps=10, actor_lr=0.0123)
     passes = []
-    for fresh in (False, False, True):
-        if fresh:
-            fresh_programs()
-        traced.clear()
-        train(config, [0, 1], progress=False)
-        passes.append(set(traced))
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        for fresh in (False, False, True):
+            if fresh:
+                fresh_programs()
+            traced.clear()
+            train(config, [0, 1], progress=False)
+            passes.append(set(traced))
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
     first, held, after = passes
     assert "run" in first and "run" not in held  # (the chunk program, held after pass one)
     assert first <= after, first - after
