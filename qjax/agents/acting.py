@@ -181,7 +181,8 @@ def make_rollout(config: TrainConfig, actor, env_params: CartPoleParams | None =
     (after its end an agent's carry holds ``s_T`` and its steps are invalid). With
     ``finished`` the agent plays no step (its episode is empty, ``s_T`` the reset state).
     ``env_params`` (default ``config.env_params``) may carry a traced ``tau`` and
-    ``step_limit`` (:func:`qjax.env.episode_params`); its ``max_steps`` must be ``config.max_steps``.
+    ``step_limit`` (:func:`qjax.env.episode_params`); its ``max_steps`` must be
+    ``config.max_steps``.
     """
     env_params = config.env_params if env_params is None else env_params
     max_steps = env_params.max_steps
