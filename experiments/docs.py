@@ -21,7 +21,8 @@ Block names: ``transfer/<recipe>-<backend>/<block>`` with ``<block>`` one of ``t
 ``--transfer`` run side by side); ``ensemble/summary``; ``ansatz_scaling/summary``
 (``--ansatz-scaling``); ``circuit_checks`` (``--circuit-checks``, the JSON of
 ``python -m experiments.circuit_checks``); ``benchmarks/floor`` (``--floor``, the JSON of
-``python -m benchmarks.floor``, in ``benchmarks/README.md``);
+``python -m benchmarks.floor``, in ``benchmarks/README.md``); ``benchmarks/kernels``
+(``--kernels``, the JSON of ``python -m benchmarks.kernels``, in ``benchmarks/README.md``);
 ``benchmarks/circuit_import_speed`` (``--circuit-import-speed``, the JSON of ``python -m
 benchmarks.circuit_import_speed``).
 """
@@ -154,6 +155,16 @@ def floor_block(path: Path) -> dict[str, str]:
     return {"benchmarks/floor": markdown_table(data) + "\n"}
 
 
+def kernels_block(path: Path) -> dict[str, str]:
+    """The summary and kernel table of ``python -m benchmarks.kernels``'s JSON."""
+    from benchmarks.kernels import markdown_table
+
+    data = json.loads(path.read_text())
+    if data.get("benchmark") != "kernels" or data.get("quick", True):
+        raise ValueError(f"{path} is not the JSON of a full benchmarks.kernels run")
+    return {"benchmarks/kernels": markdown_table(data) + "\n"}
+
+
 def circuit_import_speed_block(path: Path) -> dict[str, str]:
     """The tables of ``python -m benchmarks.circuit_import_speed``'s JSON."""
     from benchmarks.circuit_import_speed import markdown_table
@@ -184,6 +195,8 @@ def main(argv=None) -> int:
                    help="python -m experiments.circuit_checks's --out")
     p.add_argument("--floor", type=Path, default=None, metavar="JSON",
                    help="python -m benchmarks.floor's --out (fills benchmarks/README.md)")
+    p.add_argument("--kernels", type=Path, default=None, metavar="JSON",
+                   help="python -m benchmarks.kernels's --out (fills benchmarks/README.md)")
     p.add_argument("--circuit-import-speed", type=Path, default=None, metavar="JSON",
                    help="python -m benchmarks.circuit_import_speed's --out")
     p.add_argument("--docs", type=_run_dir, default=ROOT / "docs",
@@ -206,7 +219,7 @@ def main(argv=None) -> int:
                 if not (args.ansatz_scaling / name).is_file():
                     raise ValueError(f"{args.ansatz_scaling} holds no {name}: not an "
                                      "ansatz-scaling run")
-        for f in (args.circuit_checks, args.floor, args.circuit_import_speed):
+        for f in (args.circuit_checks, args.floor, args.kernels, args.circuit_import_speed):
             if f is not None and not f.is_file():
                 raise ValueError(f"{f} is not a file")
         figures = args.docs / "figures"
@@ -217,6 +230,8 @@ def main(argv=None) -> int:
             blocks.update(circuit_checks_block(args.circuit_checks))
         if args.floor is not None:
             blocks.update(floor_block(args.floor))
+        if args.kernels is not None:
+            blocks.update(kernels_block(args.kernels))
         if args.circuit_import_speed is not None:
             blocks.update(circuit_import_speed_block(args.circuit_import_speed))
         if args.ensemble is not None:

@@ -169,6 +169,23 @@ def test_floor_fills_the_benchmarks_readme(tmp_path, capsys):
     assert "run takes **1.15x** its time" in text
 
 
+def test_kernels_fills_the_benchmarks_readme(tmp_path, capsys):
+    rows = [{"agents": n, "loop_steps": 500, "wall_s": w, "profiled_s": 2 * w,
+             "kernels": {}} for n, w in ((50, 0.010), (300, 0.035))]
+    payload = {"benchmark": "kernels", "quick": False, "model": "hybrid_exact",
+               "warm_episodes": 60, "repeats": 5, "rows": rows, "over_narrowest": [1.0, 3.5],
+               "fit": {"fixed_us_per_loop_step": 10.0, "us_per_agent_per_loop_step": 0.2,
+                       "fixed_share_at_narrowest": 0.5,
+                       "profiled_us_per_agent_per_loop_step": 0.25},
+               "top": [{"label": "dot f32[n,1,2]", "us_per_loop_step": [3.0, 16.0],
+                        "executions_per_episode": 500, "us_per_agent": 0.052}]}
+    text = _fill_benchmark_block(tmp_path, capsys, "--kernels", "kernels", payload,
+                                 Path("benchmarks") / "README.md")
+    assert "50 agents 20.0 us, 300 agents 70.0 us (3.50x)" in text
+    assert "**10.00 us + 200 ns per agent**" in text and "is 50% of the 50-agent" in text
+    assert "| dot f32[n,1,2] | 500 | 3.00 | 16.00 | 52.0 |" in text
+
+
 def test_circuit_import_speed_fills_its_tables(tmp_path, capsys):
     payload = {"benchmark": "circuit_import_speed", "quick": False, "batch": 10000,
                "random_circuits": [{"qubits": 1, "ops": 10, "qjax": 2e7, "pennylane": 4e6,
