@@ -213,3 +213,41 @@ def test_one_observation_does_not_depend_on_the_batch(name):
         for n in (1, 2, 12, 16, 65, 128):
             sub = jax.tree.map(lambda x, n=n: x[:n], params)
             np.testing.assert_array_equal(np.asarray(f(sub, obs[:n], keys[:n])), full[:n])
+
+
+@pytest.mark.parametrize("ansatz", ["paper", "skolik:2"])
+def test_folded_variables_give_the_same_values_and_gradients(ansatz):
+    """A hybrid head's repeat-into-Dense kernel folded to its sum over the repeats: the
+    model's outputs bit for bit, and the gradient for the folded variables unfolded is the
+    gradient for the model's own, bit for bit (its rows: the sum's gradient)."""
+    from qjax.models.networks import (
+        FOLDED_KERNEL,
+        fold_repeated,
+        folds_repeated,
+        unfold_repeated,
+    )
+
+    for model in make_models("hybrid_exact", ansatz=ansatz):
+        assert folds_repeated(model)
+        v = model.init(jax.random.key(0), OBS, jax.random.key(1))
+        f = fold_repeated(v)
+        layer = f["params"]["hidden_layer"]
+        assert "kernel" not in layer
+        assert layer[FOLDED_KERNEL].shape == v["params"]["hidden_layer"]["kernel"].shape[1:]
+        np.testing.assert_array_equal(model.apply(f, OBS), model.apply(v, OBS))
+
+        def loss(p, model=model):
+            return jnp.sum(jnp.sin(model.apply(p, OBS)))
+
+        g = jax.grad(loss)(v)
+        g_folded = unfold_repeated(jax.grad(loss)(f), model.repeat)
+        assert jax.tree.structure(g_folded) == jax.tree.structure(g)
+        for x, y in zip(jax.tree.leaves(g_folded), jax.tree.leaves(g)):
+            np.testing.assert_array_equal(x, y)
+            np.testing.assert_array_equal(np.signbit(x), np.signbit(y))
+        # with leading batch axes, the rows go after them
+        batched = jax.tree.map(lambda x: jnp.stack([x, 2 * x]), jax.grad(loss)(f))
+        un = unfold_repeated(batched, model.repeat, batch_dims=1, stored=True)
+        k = un["params"]["hidden_layer"]["kernel"]
+        np.testing.assert_array_equal(k[1], 2 * g["params"]["hidden_layer"]["kernel"])
+    assert not any(folds_repeated(m) for m in make_models("classical"))
