@@ -36,7 +36,6 @@ from qjax.agents.acting import (
 from qjax.agents.config import TrainConfig
 from qjax.agents.losses import weighted_actor_loss, weighted_critic_loss, weighted_entropy
 from qjax.agents.state import BlockLayout, EpisodeMetrics, TrainState
-from qjax.models.networks import fold_repeated, folds_repeated, unfold_repeated
 from qjax.quantum.prx import wrap_angle
 
 __all__ = ["PAIRS_PER_ROUND", "ActorBatch", "Grads", "UpdateOptions", "block_grad_sum",
@@ -100,7 +99,7 @@ def block_grad_sum(loss_fn, params, active, xs, aux_zeros):
 PAIRS_PER_ROUND = 16
 
 
-def packed_block_grads(loss_fn, params, own_blocks, xs, aux_zeros, unfold=None):
+def packed_block_grads(loss_fn, params, own_blocks, xs, aux_zeros):
     """Per-agent ``Σ_b ∇ loss_fn(params_i, xs_i[b])`` over each agent's first
     ``own_blocks[i]`` blocks only, packed across the batch.
 
@@ -121,9 +120,6 @@ def packed_block_grads(loss_fn, params, own_blocks, xs, aux_zeros, unfold=None):
         own_blocks: ``(n,)`` int32, blocks to compute per agent (``<=`` the block axis).
         xs: pytree, leaves ``(n, n_blocks, ...)`` (None leaves allowed).
         aux_zeros: the shape of one block's ``aux`` (a pytree of zeros, or None).
-        unfold: None, or a function of the gradient slots (leaves ``(n, n_blocks, ...)``)
-            applied before the block sums: the slots of ``params`` in another form (e.g.
-            :func:`~qjax.models.networks.fold_repeated`'s) to the gradient's.
     Returns:
         ``(loss (n,), grads (like params), aux (n, n_blocks, ...))``.
     """
@@ -157,8 +153,6 @@ def packed_block_grads(loss_fn, params, own_blocks, xs, aux_zeros, unfold=None):
                             (loss, grads, aux))
 
     loss, grads, aux = lax.fori_loop(0, (total + width - 1) // width, round_, bufs)
-    if unfold is not None:
-        grads = unfold(grads)
 
     def block_sum(x):  # in block order: ((0 + x_0) + x_1) + ...
         acc = jnp.zeros_like(x[:, 0])
@@ -220,28 +214,15 @@ def make_update(config: TrainConfig, actor, critic, options: UpdateOptions | Non
                                             col.active, batch, None)
         return Grads(c_loss, c_grads, a_loss, a_grads)
 
-    def folded(model, params):  # (batched)
-        return jax.vmap(fold_repeated)(params) if folds_repeated(model) else params
-
-    def unfold(model):  # (the slots: agents and blocks leading)
-        if not folds_repeated(model):
-            return None
-        return functools.partial(unfold_repeated, repeat=model.repeat, batch_dims=2,
-                                 stored=True)
-
     def packed(states: TrainState, cols: Collected) -> Grads:
-        # the pairs compute the gradient for the heads' repeat-into-Dense kernels summed
-        # over their repeats (1/repeat of the kernel's gathers, work and slots), the slots
-        # then unfolded: the same sums bit for bit
         c_loss, c_grads, values = packed_block_grads(
-            critic_block_loss, folded(critic, states.critic_params), cols.own_blocks,
-            cols.critic, jnp.zeros((block,), cols.returns.dtype), unfold(critic))
+            critic_block_loss, states.critic_params, cols.own_blocks, cols.critic,
+            jnp.zeros((block,), cols.returns.dtype))
         n = values.shape[0]
         batch = ActorBatch(cols.actor, (cols.returns - values.reshape(n, t_pad)).reshape(
             values.shape))
-        a_loss, a_grads, _ = packed_block_grads(
-            actor_block_loss, folded(actor, states.actor_params), cols.own_blocks, batch,
-            None, unfold(actor))
+        a_loss, a_grads, _ = packed_block_grads(actor_block_loss, states.actor_params,
+                                                cols.own_blocks, batch, None)
         return Grads(c_loss, c_grads, a_loss, a_grads)
 
     def adam_step(params, grads, opt_state, lr, max_norm):

@@ -34,11 +34,8 @@ __all__ = [
     "ObservableDense",
     "RepeatedDense",
     "TorchDense",
-    "fold_repeated",
-    "folds_repeated",
     "make_models",
     "pqc_output_shape",
-    "unfold_repeated",
 ]
 
 #: The three model names of the ensemble study.
@@ -100,27 +97,9 @@ class RepeatedDense(nn.Module):
 
     @nn.compact
     def __call__(self, z: jax.Array) -> jax.Array:
-        kernel_sum = _kernel_sum(self, _torch_uniform(self.repeat),
-                                 (self.repeat, self.features))
+        kernel = self.param("kernel", _torch_uniform(self.repeat), (self.repeat, self.features))
         bias = self.param("bias", _torch_uniform(self.repeat), (self.features,))
-        return add_bias(jnp.asarray(z)[..., None] * kernel_sum, bias)
-
-
-#: The parameter name under which :func:`fold_repeated` holds a repeat-into-Dense layer's
-#: kernel summed over its repeats; the layer reads it in place of summing ``kernel``.
-FOLDED_KERNEL = "kernel_sum"
-
-#: The attribute (and parameter collection name) of the hybrid heads' repeat-into-Dense
-#: layer.
-_REPEATED_LAYER = "hidden_layer"
-
-
-def _kernel_sum(module: nn.Module, init, shape: tuple[int, ...]) -> jax.Array:
-    """``ordered_sum(kernel)`` of a repeat-into-Dense layer, or its folded parameter when
-    the variables are :func:`fold_repeated`'s."""
-    if module.has_variable("params", FOLDED_KERNEL):
-        return module.get_variable("params", FOLDED_KERNEL)
-    return ordered_sum(module.param("kernel", init, shape))
+        return add_bias(jnp.asarray(z)[..., None] * ordered_sum(kernel), bias)
 
 
 #: Rows :func:`ordered_sum` adds unrolled (more: the same order in a ``lax.scan``).
@@ -310,48 +289,9 @@ class ObservableDense(nn.Module):
     def __call__(self, z: jax.Array) -> jax.Array:
         n = z.shape[-1]
         fan_in = n * self.repeat
-        kernel_sum = _kernel_sum(self, _torch_uniform(fan_in), (self.repeat, n, self.features))
+        kernel = self.param("kernel", _torch_uniform(fan_in), (self.repeat, n, self.features))
         bias = self.param("bias", _torch_uniform(fan_in), (self.features,))
-        return add_bias(jnp.dot(z, kernel_sum), bias)
-
-
-def folds_repeated(model: nn.Module) -> bool:
-    """Whether ``model``'s head is a repeat-into-Dense layer :func:`fold_repeated` folds
-    (the hybrid and circuit models)."""
-    return isinstance(model, (_HybridBase, _CircuitBase))
-
-
-def fold_repeated(variables: dict) -> dict:
-    """One hybrid or circuit model's variables with its repeat-into-Dense layer's
-    ``kernel (repeat, ...)`` replaced by the kernel summed over the repeats
-    (:func:`ordered_sum`, under :data:`FOLDED_KERNEL`). The model computes the same values
-    from them bit for bit (the layer reads the sum it would have added), and their
-    gradient is the kernel's without its repeats: the layer reads the kernel only through
-    the sum, so every row of the kernel's gradient is the sum's gradient
-    (:func:`unfold_repeated`). A gradient taken many times (the packed update's (agent,
-    block) pairs) then gathers, computes and stores ``1 / repeat`` of the kernel's."""
-    layer = dict(variables["params"][_REPEATED_LAYER])
-    layer[FOLDED_KERNEL] = ordered_sum(layer.pop("kernel"))
-    return {**variables, "params": {**variables["params"], _REPEATED_LAYER: layer}}
-
-
-def unfold_repeated(grads: dict, repeat: int, *, batch_dims: int = 0,
-                    stored: bool = False) -> dict:
-    """The gradient for a model's own variables from the gradient ``grads`` for its
-    :func:`fold_repeated` ones: the summed kernel's gradient as each of the kernel's
-    ``repeat`` rows, plus 0.0 (:func:`ordered_sum`'s rule: the unfolded layer's gradient
-    bit for bit). ``batch_dims``: leading axes of every leaf that are not the model's (the
-    rows go after them); ``stored``: the kernel's gradient computed once and stored
-    (:func:`~qjax.quantum._stored.kept`), so that what reads it reads an array, as it reads
-    the unfolded layer's gradient, not a broadcast fused into it (XLA's CPU code contracts
-    multiplies and adds into fused multiply-adds by the shape of the kernel around them, so
-    a fused broadcast would round the optimizer's moments differently)."""
-    layer = dict(grads["params"][_REPEATED_LAYER])
-    g = layer.pop(FOLDED_KERNEL)
-    shape = g.shape[:batch_dims] + (repeat,) + g.shape[batch_dims:]
-    kernel = jnp.broadcast_to(jnp.expand_dims(g, batch_dims), shape) + jnp.zeros((), g.dtype)
-    layer["kernel"] = kept(kernel) if stored else kernel
-    return {**grads, "params": {**grads["params"], _REPEATED_LAYER: layer}}
+        return add_bias(jnp.dot(z, ordered_sum(kernel)), bias)
 
 
 class _CircuitBase(nn.Module):

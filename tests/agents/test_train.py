@@ -848,28 +848,3 @@ def test_bad_horizons_refused():
 
     short = cfg.replace(block_steps=50)
     assert make_train(short, horizon=30) is make_train(short)
-
-
-@pytest.mark.parametrize("model, ansatz", [("hybrid_exact", "paper"), ("hybrid_ps", "paper"),
-                                           ("hybrid_exact", "skolik:2")])
-def test_packed_update_on_folded_heads_is_the_unfolded_update(model, ansatz, monkeypatch):
-    """The packed update computes the heads' repeat-into-Dense kernels' gradients summed
-    over the repeats (``fold_repeated``) and unfolds them before the optimizer: every
-    parameter and optimizer moment the same bit for bit, episode after episode, as the
-    update on the model's own variables."""
-    from qjax.agents import update as update_mod
-    from qjax.agents.train import agent_fns
-
-    shots = {"shots": 64} if model == "hybrid_ps" else {}
-    cfg = TINY.replace(model=model, ansatz=ansatz, episode_seconds=2.0, block_steps=8, **shots)
-    state = init_batch_for(cfg, list(range(8)))
-    folded = jax.jit(agent_fns(cfg).packed_episode_step).lower(state).compile()
-    monkeypatch.setattr(update_mod, "folds_repeated", lambda m: False)
-    unfolded = jax.jit(agent_fns(cfg).packed_episode_step).lower(state).compile()
-    monkeypatch.undo()
-    for _ in range(6):
-        a, ma = folded(state)
-        b, mb = unfolded(state)
-        assert _trees_equal(a, b) and _trees_equal(ma, mb)
-        state = b
-    assert np.asarray(ma.length).max() > 8  # (episodes of several blocks)
