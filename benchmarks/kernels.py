@@ -1,23 +1,25 @@
 """Where one training episode's time goes, kernel by kernel, at several batch widths.
 
-    python -m benchmarks.kernels [--quick] [--model hybrid_exact] [--widths 50 300]
-                                 [--warm 60] [--top 15]
+    python -m benchmarks.kernels [--quick] [--model hybrid_exact] [--widths 50 150 300]
+                                 [--warm 60] [--top 15] [--table JSON]
 
 ``max(widths)`` agents of the study's config (seeds 0, 1, ...) are trained ``--warm``
 episodes as one batch (their episodes then run from a few steps to the cap). For the
-first ``n`` of them, at each width, one episode (``Trainer.episode``) is compiled ahead of
-time, timed without the profiler (the median of ``--repeats`` calls), then run
-``--repeats`` times under JAX's profiler. Each XLA kernel's self time (its thunk's time
-less that of the kernels it runs, e.g. a loop's body) is summed per episode and labelled
-from the compiled program's HLO (its ``op_name`` metadata, else its opcode and shape); the
-thunk executor's own time between kernels is a row of its own.
+first ``n`` of them, at each width, one episode (``Trainer.episode``, every output of it
+returned) is compiled ahead of time; the widths' episodes are timed in ``--repeats``
+interleaved rounds (the best of each), then each is run ``--repeats`` times under JAX's
+profiler. Each XLA kernel's self time (its thunk's time less that of the kernels it
+runs, e.g. a loop's body) is summed per episode and labelled from the compiled program's
+HLO (its ``op_name`` metadata, else its opcode and shape); the thunk executor's own time
+is a row of its own.
 
-The peer is the narrowest width, in the same process: for each width the episode's time
-per step of its loop against the narrowest's, and for the whole episode and each kernel
-the straight line ``a + b * width`` through the narrowest and the widest width's time per
-loop step: ``a`` the part that does not grow with the batch (fixed cost per kernel and
-loop step), ``b`` the cost per agent. A batch of ``k`` times the agents costs little more
-than one only as far as ``a`` dominates.
+The peer is the narrowest width, in the same process: each width's episode time per step
+of its loop against the narrowest's, and the straight line ``a + b * width`` through the
+narrowest and the widest width's time per loop step: ``a`` the part that does not grow
+with the batch (fixed cost per kernel and loop step), ``b`` the cost per agent; each
+kernel's slope ``b`` too (under the profiler, which adds a cost to every kernel it
+records). A batch of ``k`` times the agents costs little more than one only as far as
+``a`` dominates.
 """
 
 from __future__ import annotations
