@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks._common import base_parser, write_json
+from qjax.models import MODEL_NAMES
 
 DEFAULT_WIDTHS = (50, 150, 300)
 WARM_EPISODES = 60
@@ -164,7 +165,7 @@ def line_fit(w0: int, t0: float, w1: int, t1: float) -> tuple[float, float]:
 
 def main(argv=None) -> dict:
     p = base_parser("kernels", __doc__.splitlines()[0])
-    p.add_argument("--model", default="hybrid_exact")
+    p.add_argument("--model", default="hybrid_exact", choices=MODEL_NAMES)
     p.add_argument("--widths", type=int, nargs="+", default=list(DEFAULT_WIDTHS))
     p.add_argument("--warm", type=int, default=WARM_EPISODES,
                    help="episodes trained before the profiled one (default %(default)s)")
