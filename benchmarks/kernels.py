@@ -35,6 +35,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from benchmarks._common import base_parser, write_json
@@ -101,8 +102,6 @@ def self_times(profile, names) -> tuple[dict[str, int], dict[str, int]]:
 def profile_calls(fn, repeats: int):
     """Run ``fn()`` (which blocks until its result is ready) ``repeats`` times under JAX's
     profiler; the trace as :class:`jax.profiler.ProfileData`."""
-    import jax
-
     with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d):
             for _ in range(repeats):
@@ -116,8 +115,6 @@ class Episode:
     labels (:func:`kernel_labels`) and its loop's length (the batch's longest episode)."""
 
     def __init__(self, trainer, states):
-        import jax
-
         self.agents = jax.tree.leaves(states)[0].shape[0]
         self.compiled = trainer.episode.lower(states).compile()
         self.labels = kernel_labels(self.compiled.as_text(), self.agents)
@@ -126,8 +123,6 @@ class Episode:
         self.loop_steps = int(np.max(np.asarray(metrics.length)))
 
     def __call__(self):
-        import jax
-
         return jax.block_until_ready(self.compiled(self.states))
 
 
@@ -184,8 +179,6 @@ def main(argv=None) -> dict:
         p.error(f"--widths needs two or more widths of at least 2 agents, got {args.widths}")
     if args.warm < 0:
         p.error(f"--warm must be >= 0, got {args.warm}")
-    import jax
-
     from benchmarks.floor import study_config
     from qjax.agents import init_batch, make_train
 
